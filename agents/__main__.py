@@ -285,6 +285,8 @@ for _method, _help in (("mep", "train MEP: a population with the entropy bonus, 
                                            run=_lazy(f"agents.{_method}:run_train"))
 COMMANDS[("sweep",)] = Command(help="layouts x seeds x methods x eps as Ray tasks (skip finished, resume stopped)",
                                configure=_lazy("agents.sweep:add_arguments"), run=_lazy("agents.sweep:run"))
+COMMANDS[("figures",)] = Command(help="every paper figure the platform can produce, from the shipped checkpoints",
+                                 configure=_lazy("agents.figures:add_arguments"), run=_lazy("agents.figures:run"))
 COMMANDS[("bench", "methods")] = Command(help="throughput and projected wall time of SP, E3T, MEP, FCP, PBT; E3T/MEP",
                                          configure=_lazy("agents.bench_methods:add_arguments"),
                                          run=_lazy("agents.bench_methods:run"))

@@ -14,7 +14,6 @@ continue it bit for bit) and, when the run is complete, ``final.safetensors``.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -245,15 +244,6 @@ def save_resume(out: Path, payload: dict[str, Any]) -> None:
     tmp = out / (RESUME_FILE + ".tmp")
     torch.save(payload, tmp)
     tmp.replace(out / RESUME_FILE)
-
-
-def append_csv(path: Path, row: dict[str, float]) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
 
 
 def progress_bar(*, total: int, initial: int, desc: str) -> Any:

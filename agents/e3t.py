@@ -482,6 +482,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
         finished_sparse: list[float] = []
         finished_shaped: list[float] = []
         pred_hits = 0
+        pred_ceiling = 0.0  # sum over steps of the best any predictor could do: max_a pi_p(a)
 
         # --- rollout --------------------------------------------------------------------------
         with torch.no_grad():
@@ -513,9 +514,11 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
                     partner_logits, _ = partner_net(partner_obs, partner_input)
                 logp_all = torch.log_softmax(logits, dim=1)
                 action = categorical_sample(logp_all.exp(), generator=generator)
-                partner_action = categorical_sample(mixture_probs(partner_logits, eps=config.eps), generator=generator)
+                partner_probs = mixture_probs(partner_logits, eps=config.eps)
+                partner_action = categorical_sample(partner_probs, generator=generator)
                 if predictor is not None:
                     pred_hits += int((pred_logits.argmax(dim=1) == partner_action).sum())
+                    pred_ceiling += float(partner_probs.max(dim=1).values.sum())
                     ring = torch.cat([ring[:, 1:], predictor.pair(emb, partner_action).unsqueeze(1)], dim=1)
                 t2 = time.perf_counter()
                 timing["forward"] += t2 - t1
@@ -628,6 +631,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
             "charts/episodes": float(len(finished_sparse)),
             "charts/shaping_weight": shaping,
             "coord/partner_pred_accuracy": pred_hits / config.batch_size if predictor is not None else math.nan,
+            "coord/partner_pred_ceiling": pred_ceiling / config.batch_size if predictor is not None else math.nan,
             "coord/partner_pred_loss": float(np.mean(pred_losses)) if pred_losses else math.nan,
             "losses/policy_loss": float(np.mean(stats["pg"])), "losses/value_loss": float(np.mean(stats["v"])),
             "losses/entropy": float(np.mean(stats["ent"])), "losses/approx_kl": float(np.mean(stats["kl"])),
@@ -635,7 +639,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
             **{f"time/{key}": val for key, val in timing.items()}, "time/update": elapsed,
         }
         history.append(metrics)
-        _append_csv(metrics_path, metrics)
+        append_csv(metrics_path, metrics)
         if writer is not None:
             for key, val in metrics.items():
                 if key not in ("step", "update") and math.isfinite(val):
@@ -723,15 +727,31 @@ def _postfix(m: dict[str, float]) -> str:
     parts = [f"{m['charts/steps_per_s']:.0f} st/s", f"ret {m['charts/sparse_return']:.1f}",
              f"shaped {m['charts/shaped_return']:.1f}"]
     if math.isfinite(m["coord/partner_pred_accuracy"]):
-        parts.append(f"acc {m['coord/partner_pred_accuracy']:.3f}")
+        parts.append(f"acc {m['coord/partner_pred_accuracy']:.3f}/{m['coord/partner_pred_ceiling']:.3f}")
     return " ".join(parts)
 
 
-def _append_csv(path: Path, row: dict[str, float]) -> None:
-    new = not path.exists()
+def append_csv(path: Path, row: dict[str, float]) -> None:
+    """Append one row; a run resumed by a newer version that logs more columns rewrites the file with
+    the union of the columns (older rows get empty cells) instead of misaligning them."""
+    header: list[str] = []
+    if path.exists():
+        with path.open(newline="") as f:
+            header = next(csv.reader(f), [])
+    if header and set(row) - set(header):
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        fields = header + [k for k in row if k not in header]
+        tmp = path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields, restval="")
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, path)
+        header = fields
     with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
+        w = csv.DictWriter(f, fieldnames=header or list(row), restval="")
+        if not header:
             w.writeheader()
         w.writerow(row)
 
@@ -743,21 +763,23 @@ def read_metrics(path: Path) -> list[dict[str, float]]:
 
 
 def plot_runs(runs: Sequence[Path], *, out: Path) -> None:
-    """A PNG with sparse return and partner-prediction accuracy against steps, one line per run."""
+    """A PNG with sparse return and partner-prediction accuracy against steps, one line per run (a run
+    folder holding metrics.csv, or a metrics CSV itself, as shipped under agents/checkpoints/metrics/)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ax_ret, ax_acc) = plt.subplots(1, 2, figsize=(11, 4))
-    for run in runs:
-        rows = read_metrics(Path(run) / "metrics.csv")
+    for run in map(Path, runs):
+        rows = read_metrics(run if run.is_file() else run / "metrics.csv")
+        label = run.stem if run.is_file() else run.name
         steps = np.array([r["step"] for r in rows])
         ret = np.array([r["charts/sparse_return"] for r in rows])
-        acc = np.array([r["coord/partner_pred_accuracy"] for r in rows])
-        ax_ret.plot(steps, ret, label=Path(run).name)
+        acc = np.array([r.get("coord/partner_pred_accuracy", math.nan) for r in rows])
+        ax_ret.plot(steps, ret, label=label)
         if np.isfinite(acc).any():
-            ax_acc.plot(steps, acc, label=Path(run).name)
+            ax_acc.plot(steps, acc, label=label)
     ax_ret.set(xlabel="environment steps", ylabel="sparse return per 400-step episode", title="training return")
     ax_acc.set(xlabel="environment steps", ylabel="accuracy", title="partner-prediction accuracy", ylim=(0, 1))
     ax_acc.axhline(1 / NUM_ACTIONS, color="gray", ls=":", label="uniform guess")
@@ -775,12 +797,14 @@ def plot_runs(runs: Sequence[Path], *, out: Path) -> None:
 
 SHIPPED_DIR = Path(__file__).with_name("checkpoints")
 MANIFEST_NAME = "manifest.json"
+METRICS_DIR = "metrics"
 
 
 def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
-    """Copy a run's final checkpoint to ``directory/<name>.safetensors`` and record it in the manifest
-    (name, algorithm, layout, seed, steps, metrics, sha256); a run that has not finished ships its
-    latest checkpoint and resume state to ``directory/partial/<name>/`` instead."""
+    """Copy a run's final checkpoint to ``directory/<name>.safetensors`` (and its metrics.csv to
+    ``directory/metrics/<name>.csv``) and record it in the manifest (name, algorithm, layout, seed,
+    steps, metrics, sha256); a run that has not finished ships its latest checkpoint and resume state
+    to ``directory/partial/<name>/`` instead."""
     import shutil
 
     from agents.checkpoint import file_sha256, read_header
@@ -791,16 +815,26 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
         dest = directory / f"{name}.safetensors"
         dest.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(final, dest)
-    else:
+        if (run / "metrics.csv").is_file():  # the training curves `python -m agents figures` draws
+            (directory / METRICS_DIR).mkdir(exist_ok=True)
+            shutil.copyfile(run / "metrics.csv", directory / METRICS_DIR / f"{name}.csv")
+        shutil.rmtree(directory / "partial" / name, ignore_errors=True)  # superseded by the finished run
+    else:  # everything the run needs to resume (MEP's stage 1 has no checkpoint yet, but pool snapshots)
         dest_dir = directory / "partial" / name
-        dest_dir.mkdir(parents=True, exist_ok=True)
-        for fname in (CHECKPOINT_FILE, RESUME_FILE, "config.json", "metrics.csv"):
-            shutil.copyfile(run / fname, dest_dir / fname)
+        shutil.rmtree(dest_dir, ignore_errors=True)
+        shutil.copytree(run, dest_dir, ignore=shutil.ignore_patterns("tb", "*.tmp"))
         dest = dest_dir / CHECKPOINT_FILE
-    header = read_header(dest)
-    entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": header.algorithm,
-             "layout": header.layout, "seed": header.config.get("seed"), "steps": header.steps,
-             "finished": final.is_file(), "metrics": header.metrics, "sha256": file_sha256(dest)}
+    if dest.is_file():
+        header = read_header(dest)
+        entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": header.algorithm,
+                 "layout": header.layout, "seed": header.config.get("seed"), "steps": header.steps,
+                 "finished": final.is_file(), "metrics": header.metrics, "sha256": file_sha256(dest)}
+    else:
+        config = json.loads((run / "config.json").read_text())
+        dest = dest_dir / RESUME_FILE
+        entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": config.get("algorithm"),
+                 "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
+                 "metrics": {}, "sha256": file_sha256(dest)}
     manifest = directory / MANIFEST_NAME
     entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
     entries[name] = entry

@@ -37,7 +37,6 @@ from agents.baselines import (
     RESUME_FILE,
     TIMING_PARTS,
     BaselineConfig,
-    append_csv,
     initial_hypers,
     make_layout,
     plain_network_config,
@@ -46,6 +45,7 @@ from agents.baselines import (
     save_resume,
     write_plain_checkpoint,
 )
+from agents.e3t import append_csv
 from agents.networks import PolicyNet
 from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, Engine, State

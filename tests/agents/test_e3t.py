@@ -11,6 +11,7 @@ from agents.e3t import (
     RunFolderError,
     TrainConfig,
     algorithm_defaults,
+    append_csv,
     mixture_probs,
     random_partner_input,
     read_metrics,
@@ -96,9 +97,27 @@ def test_training_writes_metrics_curves_and_a_loadable_checkpoint(tmp_path):
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
     assert [r["step"] for r in rows] == [80, 160]
     assert 0.0 <= rows[-1]["coord/partner_pred_accuracy"] <= 1.0
+    # eps 0.5: the uniform half alone guarantees 1/12 per action, so the best possible accuracy is above 1/6
+    assert 1 / 6 < rows[-1]["coord/partner_pred_ceiling"] <= 0.5 / 6 + 0.5
     policy = agents.load_policy(result.checkpoint)
     assert isinstance(policy, E3TPolicy) and policy.predictor is not None
     assert policy.info.algorithm == "e3t"
+
+
+def test_a_fully_uniform_partner_caps_prediction_accuracy_at_one_sixth(tmp_path):
+    train(_tiny_config(total_steps=80, eps=1.0), out=tmp_path / "run", progress=False)
+    assert read_metrics(tmp_path / "run" / "metrics.csv")[-1]["coord/partner_pred_ceiling"] == pytest.approx(1 / 6)
+
+
+def test_metrics_of_a_run_resumed_by_a_version_with_more_columns_stay_aligned(tmp_path):
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,charts/sparse_return\n12000.0,3.0\n")
+    append_csv(path, {"step": 24000.0, "charts/sparse_return": 5.0, "coord/partner_pred_ceiling": 0.4})
+    rows = read_metrics(path)
+    assert [r["step"] for r in rows] == [12000.0, 24000.0]
+    assert rows[1]["coord/partner_pred_ceiling"] == 0.4 and math.isnan(rows[0]["coord/partner_pred_ceiling"])
+    append_csv(path, {"step": 36000.0, "charts/sparse_return": 7.0, "coord/partner_pred_ceiling": 0.5})
+    assert [r["charts/sparse_return"] for r in read_metrics(path)] == [3.0, 5.0, 7.0]
 
 
 def _session_policy() -> E3TPolicy:
@@ -169,6 +188,19 @@ def test_shipping_records_the_checkpoint_in_the_manifest(tmp_path):
     models = {m["name"]: m for m in json.loads((tmp_path / "ckpt" / "manifest.json").read_text())["models"]}
     assert models["e3t_tiny_s7"]["sha256"] == file_sha256(shipped) and models["e3t_tiny_s7"]["finished"]
     assert models["e3t_tiny_s7"]["steps"] == 80 and not models["e3t_tiny_s7_partial"]["finished"]
+    assert [r["step"] for r in read_metrics(tmp_path / "ckpt" / "metrics" / "e3t_tiny_s7.csv")] == [80]
+
+
+def test_shipping_a_finished_run_retires_its_partial_state(tmp_path):
+    from agents.e3t import ship_run
+
+    train(_tiny_config(), out=tmp_path / "run", progress=False, max_updates=1)
+    ship_run(tmp_path / "run", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7" / "resume.pt").is_file()
+    train(_tiny_config(), out=tmp_path / "run", resume=True, progress=False)
+    ship_run(tmp_path / "run", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "e3t_tiny_s7.safetensors").is_file()
+    assert not (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7").exists()
 
 
 def test_sigterm_finishes_the_update_and_leaves_a_resumable_run(tmp_path):

@@ -127,3 +127,18 @@ def test_a_second_mep_run_into_the_same_folder_is_refused(tmp_path, capsys):
     (tmp_path / "run" / "something").write_text("x")
     assert main(_tiny_args(tmp_path / "run")) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+def test_a_stopped_mep_run_ships_its_state_and_resumes_from_it_to_the_same_result(tmp_path):
+    from agents.e3t import ship_run
+
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=30, num_envs=4, num_steps=20, total_steps=160,
+                       epochs=2, minibatches=2, threads=1, population=2, seed=1)
+    whole = train(config, out=tmp_path / "whole", progress=False)
+    train(config, out=tmp_path / "split", progress=False, max_updates=2)  # into stage 2: pool snapshots exist
+    shipped = ship_run(tmp_path / "split", name="mep_tiny_s1", directory=tmp_path / "ckpt")
+    assert shipped.name == "resume.pt"  # stage 2 has no checkpoint of the ego yet
+    resumed = train(config, out=tmp_path / "ckpt" / "partial" / "mep_tiny_s1", resume=True, progress=False)
+    a, b = load_file(str(whole.checkpoint)), load_file(str(resumed.checkpoint))
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)

@@ -1,0 +1,65 @@
+"""`python -m agents figures`: every figure the shipped set allows, and a reason for each one it cannot draw."""
+
+import json
+import shutil
+from pathlib import Path
+
+from agents.__main__ import main
+from agents.e3t import SHIPPED_DIR
+from agents.figures import missing_study_agents, shipped_models
+from study.synthetic import generate_export
+
+SP = SHIPPED_DIR / "sp_cramped_room_s0.safetensors"
+# the E3T cramped_room agent: shipped, or while it trains its committed latest checkpoint
+E3T = next(p for p in (SHIPPED_DIR / "e3t_cramped_room_eps0.5_s0.safetensors",
+                       SHIPPED_DIR / "partial" / "e3t_cramped_room_eps0.5_s0" / "checkpoint.safetensors") if p.is_file())
+
+
+def _shipped(tmp_path: Path) -> Path:
+    """A checkpoint folder holding a finished SP and E3T on cramped_room, an unfinished run, and a BC proxy."""
+    directory = tmp_path / "ckpt"
+    (directory / "metrics").mkdir(parents=True)
+    shutil.copy(SP, directory / "sp.safetensors")
+    shutil.copy(E3T, directory / "e3t.safetensors")
+    (directory / "metrics" / "e3t_cr.csv").write_text(
+        "step,charts/sparse_return,coord/partner_pred_accuracy\n12000,3.0,0.2\n24000,8.0,0.3\n")
+    models = [{"name": "sp_cr", "file": "sp.safetensors", "algorithm": "sp", "layout": "cramped_room", "finished": True},
+              {"name": "e3t_cr", "file": "e3t.safetensors", "algorithm": "e3t", "layout": "cramped_room",
+               "finished": True},
+              {"name": "mep_cr", "file": "partial/mep/resume.pt", "algorithm": "mep", "layout": "cramped_room",
+               "finished": False},
+              {"name": "bc_test_cr", "file": "bc.safetensors", "algorithm": "bc", "layout": "cramped_room",
+               "finished": True}]
+    (directory / "manifest.json").write_text(json.dumps({"models": models}))
+    return directory
+
+
+def test_only_finished_trained_agents_count_as_shipped(tmp_path):
+    models = shipped_models(_shipped(tmp_path))
+    assert [(m.name, m.algorithm) for m in models] == [("e3t_cr", "e3t"), ("sp_cr", "sp")]
+    assert missing_study_agents(models, ["cramped_room", "forced_coordination"]) == [
+        "e3t on forced_coordination", "mep on cramped_room", "mep on forced_coordination"]
+
+
+def test_figures_draws_what_the_shipped_set_allows_and_says_why_it_skips_the_rest(tmp_path, capsys):
+    out = tmp_path / "figures"
+    assert main(["figures", "--checkpoints", str(_shipped(tmp_path)), "--out", str(out), "--episodes", "1",
+                 "--skip-matrix"]) == 0
+    for name in ("table2.md", "h_proxy/bars.png", "h_proxy/prediction.png", "crossplay/crossplay.png",
+                 "curves/cramped_room.png", "index.md"):
+        assert (out / name).is_file(), name
+    table = (out / "table2.md").read_text()
+    assert "e3t" in table and "sp" in table and "114.1" in table  # ours, then the paper's row
+    index = (out / "index.md").read_text()
+    assert "| Figure 3(b) | `crossplay/crossplay.png` |" in index
+    assert "mep on cramped_room" in index and "no --study-export given" in index and "--skip-matrix" in index
+
+
+def test_figures_draws_the_study_figures_from_an_export(tmp_path):
+    export = tmp_path / "export"
+    generate_export(out_dir=export, n_participants=4, seed=0)
+    out = tmp_path / "figures"
+    assert main(["figures", "--checkpoints", str(tmp_path / "none"), "--out", str(out), "--skip-matrix",
+                 "--study-export", str(export)]) == 0
+    assert (out / "study" / "figure4b_reward.png").is_file() and (out / "study" / "figure9_questionnaire.png").is_file()
+    assert "no finished trained agent" in (out / "index.md").read_text()
