@@ -12,7 +12,8 @@ from study.synthetic import generate_export
 SP = SHIPPED_DIR / "sp_cramped_room_s0.safetensors"
 # the E3T cramped_room agent: shipped, or while it trains its committed latest checkpoint
 E3T = next(p for p in (SHIPPED_DIR / "e3t_cramped_room_eps0.5_s0.safetensors",
-                       SHIPPED_DIR / "partial" / "e3t_cramped_room_eps0.5_s0" / "checkpoint.safetensors") if p.is_file())
+                       SHIPPED_DIR / "partial" / "e3t_cramped_room_eps0.5_s0" / "checkpoint.safetensors")
+           if p.is_file())
 
 
 def _shipped(tmp_path: Path) -> Path:
@@ -23,7 +24,8 @@ def _shipped(tmp_path: Path) -> Path:
     shutil.copy(E3T, directory / "e3t.safetensors")
     (directory / "metrics" / "e3t_cr.csv").write_text(
         "step,charts/sparse_return,coord/partner_pred_accuracy\n12000,3.0,0.2\n24000,8.0,0.3\n")
-    models = [{"name": "sp_cr", "file": "sp.safetensors", "algorithm": "sp", "layout": "cramped_room", "finished": True},
+    models = [{"name": "sp_cr", "file": "sp.safetensors", "algorithm": "sp", "layout": "cramped_room",
+               "finished": True},
               {"name": "e3t_cr", "file": "e3t.safetensors", "algorithm": "e3t", "layout": "cramped_room",
                "finished": True},
               {"name": "mep_cr", "file": "partial/mep/resume.pt", "algorithm": "mep", "layout": "cramped_room",
