@@ -4,7 +4,9 @@
 finished (their folder holds ``final.safetensors``), resumes stopped ones (``resume.pt``) and
 starts the rest, each as one Ray task on a local Ray instance (or the cluster given by
 ``--address``). When every run is done it hands the final checkpoints to the evaluation
-harness. ``--no-ray`` runs the same plan serially in this process (no Ray needed). A run whose
+harness. ``--no-ray`` runs the same plan serially in this process (no Ray needed); ``--only
+'e3t_*'`` (repeatable, shell-style patterns on run names) runs part of the plan, to split a sweep
+across shells or machines. A run whose
 folder is missing but whose stopped state was committed under ``partial/<run name>/`` (what
 ``python -m agents ship`` writes for an unfinished run) is resumed from there, so sweeps go on
 across sessions on fresh machines.
@@ -35,7 +37,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fnmatch
 import shutil
+import sys
 import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -211,9 +215,21 @@ def seed_from_partial(runs: list[Run], partial: Path) -> list[str]:
     return seeded
 
 
-def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True) -> dict[str, Any]:
+def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
+    """The runs whose name matches one of the shell-style ``patterns`` (all runs when there are none)."""
+    if not patterns:
+        return runs
+    chosen = [r for r in runs if any(fnmatch.fnmatchcase(r.name, p) for p in patterns)]
+    if not chosen:
+        raise SweepConfigError(f"--only {' '.join(patterns)} matches no run; the runs are: "
+                               + ", ".join(r.name for r in runs))
+    return chosen
+
+
+def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
+              only: Sequence[str] = ()) -> dict[str, Any]:
     """Run what is not finished, then evaluate the finished runs; returns a summary."""
-    runs = expand(config)
+    runs = select(expand(config), only)
     seed_from_partial(runs, config.partial)
     todo = [r for r in runs if r.status() != "finished"]
     codes = executor(todo, config) if todo else []
@@ -238,11 +254,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ray", action="store_true", help="run the plan serially in this process")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and each run's status, run nothing")
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation at the end")
+    parser.add_argument("--only", action="append", default=[], metavar="PATTERN",
+                        help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_sweep_config(args.config)
-    runs = expand(config)
+    try:
+        config = load_sweep_config(args.config)
+        runs = select(expand(config), args.only)
+    except SweepConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if not args.dry_run:
         for name in seed_from_partial(runs, config.partial):
             print(f"resuming {name} from {config.partial / name}")
@@ -255,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
         return execute_with_ray(todo, cfg, address=args.address)
 
     executor: Executor = execute_serially if args.no_ray else ray_executor
-    summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate)
+    summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate, only=args.only)
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
           f"{len(summary['failed'])} failed {summary['failed'] or ''}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

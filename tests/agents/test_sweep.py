@@ -95,3 +95,27 @@ def test_a_stopped_run_committed_under_partial_is_resumed_on_a_fresh_machine(tmp
     run_sweep(config, executor=fake_executor, evaluate=False)
     assert (run.folder / RESUME_FILE).read_bytes() == b"state"
     assert seen == [[*run.argv, "--resume"]]
+
+
+def test_only_runs_the_runs_whose_names_match(tmp_path):
+    config = _config(tmp_path)
+    seen: list[str] = []
+
+    def fake_executor(todo, cfg):
+        seen.extend(r.name for r in todo)
+        return [0] * len(todo)
+
+    run_sweep(config, executor=fake_executor, evaluate=False, only=["sp_*_s1", "e3t_forced*"])
+    assert seen == ["e3t_forced_coordination_eps0_s0", "e3t_forced_coordination_eps0_s1", "sp_cramped_room_s1",
+                    "sp_forced_coordination_s1"]
+
+
+def test_only_that_matches_nothing_lists_the_runs(tmp_path, capsys):
+    from agents.__main__ import main
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nlayouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n'
+                    '[[methods]]\nname = "sp"\n')
+    assert main(["sweep", str(path), "--dry-run", "--only", "mep_*"]) == 2
+    err = capsys.readouterr().err
+    assert "matches no run" in err and "sp_cramped_room_s0" in err
