@@ -255,51 +255,93 @@ class E3TPolicy(Policy):
         actions = probs.argmax(dim=1) if deterministic else torch.multinomial(probs, 1, generator=generator)[:, 0]
         return actions.numpy().astype(np.int64), probs, pred
 
-    def session(self, *, layout: Layout, seat: int, seed: int = 0) -> PolicySession:
+    def _check_seat_and_layout(self, layout: Layout, seat: int) -> None:
         if seat not in (0, 1):
             raise ValueError(f"seat must be 0 or 1, got {seat}")
         if layout != self.layout:
             raise ValueError(f"{self.info.name} was trained on layout {self.layout.name!r}, not {layout.name!r}")
+
+    def session(self, *, layout: Layout, seat: int, seed: int = 0) -> PolicySession:
+        self._check_seat_and_layout(layout, seat)
         return E3TSession(self, seat=seat, seed=seed)
+
+    def batched_session(self, *, layout: Layout, seat: int, batch_size: int, seed: int) -> E3TBatched:
+        """``seat`` of ``batch_size`` games at once (the evaluation harness's path, see ``agents.play``)."""
+        self._check_seat_and_layout(layout, seat)
+        return E3TBatched(self, seat=seat, batch_size=batch_size, seed=seed)
+
+
+class E3TBatched:
+    """One E3T policy in one seat of B games; keeps each game's last k partner pairs as embeddings.
+
+    The predictor's pair embedding of a (view, partner action) step is computed once, when the
+    partner's action becomes known, and kept in a ring of k, so each step runs the conv trunk twice
+    (the predictor's and the policy's, on the current view) rather than on all k + 1 views again.
+    It computes what ``E3TPolicy.act_batch`` computes from the explicit history (tested).
+    """
+
+    def __init__(self, policy: E3TPolicy, *, seat: int, batch_size: int, seed: int) -> None:
+        self.policy = policy
+        self.seat = seat
+        self.batch_size = batch_size
+        self.encoder = LosslessEncoder(Engine(policy.layout, rules=policy.rules,  # type: ignore[arg-type]
+                                              horizon=policy.horizon))
+        self.generator = torch.Generator().manual_seed(int(seed))
+        predictor = policy.predictor
+        with torch.no_grad():
+            self.pad = predictor.pad_pair() if predictor is not None else None
+        self.ring: torch.Tensor | None = None  # (B, k, hidden) pair embeddings, oldest first
+        self.prev_emb: torch.Tensor | None = None  # (B, D) the predictor's embedding of the last view
+        self.partner_prediction: np.ndarray | None = None
+        self.last_prediction: torch.Tensor | None = None
+
+    @torch.no_grad()
+    def act_batch(self, state: State, partner_last_actions: np.ndarray) -> np.ndarray:
+        """(B,) actions; ``partner_last_actions`` (B,) is -1 on a game's first step (its history is empty)."""
+        policy, predictor = self.policy, self.policy.predictor
+        obs = torch.from_numpy(self.encoder.encode(state)[:, self.seat])
+        pred = None
+        if predictor is not None and self.pad is not None:
+            last = torch.as_tensor(np.asarray(partner_last_actions, dtype=np.int64))
+            fresh = (last < 0) | torch.from_numpy(np.asarray(state.timestep) == 0)
+            if self.ring is None or self.prev_emb is None:
+                self.ring = self.pad.expand(len(last), policy.context_len, -1).clone()
+            else:
+                newest = predictor.pair(self.prev_emb, last).unsqueeze(1)
+                self.ring = torch.cat([self.ring[:, 1:], newest], dim=1)
+            self.ring[fresh] = self.pad
+            emb = predictor.embed(obs)
+            pred = torch.softmax(predictor.logits_from(emb, self.ring), dim=1)
+            self.prev_emb = emb
+        logits, _ = policy.policy_net(obs, pred)
+        probs = torch.softmax(logits, dim=1)
+        actions = (probs.argmax(dim=1) if policy.deterministic
+                   else torch.multinomial(probs, 1, generator=self.generator)[:, 0])
+        self.last_prediction = pred
+        self.partner_prediction = None if pred is None else pred.numpy().astype(np.float64)
+        return actions.numpy().astype(np.int64)
 
 
 class E3TSession(PolicySession):
-    """One E3T policy in one seat of one game; keeps the last k (own view, partner action) pairs."""
+    """One E3T policy in one seat of one game (the study server's path): ``E3TBatched`` with B = 1."""
 
     def __init__(self, policy: E3TPolicy, *, seat: int, seed: int) -> None:
         self.policy = policy
         self.seat = seat
         self.seed = seed
-        self.encoder = LosslessEncoder(Engine(policy.layout, rules=policy.rules,  # type: ignore[arg-type]
-                                              horizon=policy.horizon))
-        self.generator = torch.Generator()
         self.reset()
 
     def reset(self) -> None:
-        k = self.policy.context_len
-        self.generator.manual_seed(self.seed)
-        self.hist_obs = np.zeros((1, k, *self.encoder.shape), dtype=np.float32)
-        self.hist_act = np.full((1, k), -1, dtype=np.int64)
-        self.prev_obs: np.ndarray | None = None
+        self.batched = E3TBatched(self.policy, seat=self.seat, batch_size=1, seed=self.seed)
         self.last_prediction: torch.Tensor | None = None
 
     def act(self, state: State, partner_last_action: int | None) -> int:
         if state.batch_size != 1:
             raise ValueError(f"a session acts on a batch of one state, got {state.batch_size}")
-        obs = self.encoder.encode(state)[:, self.seat]
-        if partner_last_action is None or int(state.timestep[0]) == 0:
-            self.hist_obs[:] = 0.0
-            self.hist_act[:] = -1
-        elif self.prev_obs is not None:
-            self.hist_obs = np.roll(self.hist_obs, -1, axis=1)
-            self.hist_act = np.roll(self.hist_act, -1, axis=1)
-            self.hist_obs[:, -1] = self.prev_obs
-            self.hist_act[:, -1] = int(partner_last_action)
-        actions, _, pred = self.policy.act_batch(obs, self.hist_obs, self.hist_act,
-                                                 deterministic=self.policy.deterministic, generator=self.generator)
-        self.prev_obs = obs[0]
-        self.last_prediction = pred
-        return int(actions[0])
+        last = np.array([-1 if partner_last_action is None else int(partner_last_action)], dtype=np.int64)
+        action = int(self.batched.act_batch(state, last)[0])
+        self.last_prediction = self.batched.last_prediction
+        return action
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:

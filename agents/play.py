@@ -9,13 +9,10 @@ where the returned object plays ``seat`` of ``batch_size`` games that start toge
 the per-game partner history itself (see ``BatchedSession``). ``open_batched_session`` picks, in
 this order:
 
-1. the policy's own ``batched_session`` (BC policies have one);
+1. the policy's own ``batched_session`` (BC and E3T-network policies have one; the server's
+   one-game session of E3T is its B = 1 case);
 2. ``ScriptedBatched`` for ``ScriptedPolicy``;
-3. ``ObservationBatched`` for policies with the network-level batched call of ``agents.e3t``
-   (``policy.act_batch(obs, hist_obs, hist_act, deterministic=..., generator=...)`` on lossless
-   views, plus ``layout``, ``rules``, ``horizon``, ``context_len``); this adapter keeps the last k
-   (own view, partner action) pairs per game exactly as ``E3TSession`` does for one game;
-4. ``PerGameSessions``: ``batch_size`` ordinary ``PolicySession``\\ s, one after another.
+3. ``PerGameSessions``: ``batch_size`` ordinary ``PolicySession``\\ s, one after another.
 
 So every loadable checkpoint plays in the harness, with the same weights and the same
 policy-loading code as the server.
@@ -34,7 +31,6 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, STAY, Engine, State
 from agents.overcooked.layouts import Layout
 from agents.policy import Policy, PolicySession, ScriptedPolicy
@@ -85,49 +81,6 @@ def _prediction_of(session: object) -> np.ndarray | None:
     return np.asarray(pred, dtype=np.float64)
 
 
-class ObservationBatched:
-    """B games of one seat for a policy whose batched call reads lossless views and a k-step history."""
-
-    REQUIRED = ("act_batch", "layout", "context_len")
-
-    def __init__(self, policy: Policy, *, layout: Layout, seat: int, batch_size: int, seed: int) -> None:
-        import torch
-
-        own_layout = getattr(policy, "layout")  # noqa: B009 - duck-typed, checked by REQUIRED
-        if own_layout != layout:
-            raise ValueError(f"{policy.info.name} was trained on layout {own_layout.name!r}, not {layout.name!r}")
-        self.policy = policy
-        self.seat = seat
-        self.batch_size = batch_size
-        self.deterministic = bool(getattr(policy, "deterministic", False))
-        engine = Engine(layout, rules=getattr(policy, "rules", "paper"),
-                        horizon=int(getattr(policy, "horizon", 400)))
-        self.encoder = LosslessEncoder(engine)
-        k = int(getattr(policy, "context_len"))  # noqa: B009
-        self.hist_obs = np.zeros((batch_size, k, *self.encoder.shape), dtype=np.float32)
-        self.hist_act = np.full((batch_size, k), NO_ACTION, dtype=np.int64)
-        self.prev_obs: np.ndarray | None = None
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self.partner_prediction: np.ndarray | None = None
-
-    def act_batch(self, state: State, partner_last_actions: np.ndarray) -> np.ndarray:
-        obs = self.encoder.encode(state)[:, self.seat]
-        fresh = (np.asarray(partner_last_actions) == NO_ACTION) | (state.timestep == 0)
-        if self.prev_obs is not None:
-            self.hist_obs = np.roll(self.hist_obs, -1, axis=1)
-            self.hist_act = np.roll(self.hist_act, -1, axis=1)
-            self.hist_obs[:, -1] = self.prev_obs
-            self.hist_act[:, -1] = partner_last_actions
-        self.hist_obs[fresh] = 0.0
-        self.hist_act[fresh] = NO_ACTION
-        act_batch = getattr(self.policy, "act_batch")  # noqa: B009
-        actions, _, pred = act_batch(obs, self.hist_obs, self.hist_act, deterministic=self.deterministic,
-                                     generator=self.generator)
-        self.prev_obs = obs
-        self.partner_prediction = None if pred is None else pred.detach().cpu().numpy().astype(np.float64)
-        return np.asarray(actions, dtype=np.int64)
-
-
 class ScriptedBatched:
     """The batched path of ``ScriptedPolicy``: 'stay' never moves, 'random' is uniform."""
 
@@ -155,8 +108,6 @@ def open_batched_session(policy: Policy, *, layout: Layout, seat: int, batch_siz
         return session
     if isinstance(policy, ScriptedPolicy):
         return ScriptedBatched(policy.kind, batch_size=batch_size, seed=seed)
-    if all(hasattr(policy, name) for name in ObservationBatched.REQUIRED):
-        return ObservationBatched(policy, layout=layout, seat=seat, batch_size=batch_size, seed=seed)
     return PerGameSessions(policy, layout=layout, seat=seat, batch_size=batch_size, seed=seed)
 
 

@@ -18,7 +18,7 @@ from agents.e3t import (
     train,
 )
 from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet
-from agents.overcooked import Engine, parse_grid
+from agents.overcooked import Engine, LosslessEncoder, parse_grid
 from agents.ppo import categorical_sample
 from tests.agents.conftest import TINY_GRID
 
@@ -127,23 +127,54 @@ def _session_policy() -> E3TPolicy:
     return E3TPolicy(policy_net=PolicyNet(config), predictor=PartnerPredictor(config), layout=layout)
 
 
-def test_session_history_is_padded_at_episode_start_and_cleared_at_a_reset():
+def test_session_predicts_from_the_history_padded_at_episode_start_and_cleared_at_a_reset():
+    # The session keeps pair embeddings, not views; it must predict what the predictor predicts from
+    # the explicit history: the episode's last k (own view, partner action) pairs, -1 = padding.
     policy = _session_policy()
     engine = Engine(policy.layout, horizon=4)
+    encoder = LosslessEncoder(Engine(policy.layout, horizon=policy.horizon))  # the views the policy sees
     session = policy.session(layout=policy.layout, seat=1, seed=0)
     state = engine.reset(1)
-    partner = None
-    seen = []
+    partner, episode = None, []  # this episode's (view, partner action) pairs
+    seen_acts = []
     for step in range(7):
+        obs = encoder.encode(state)[:, 1]
+        if int(state.timestep[0]) == 0:
+            episode = []
+        hist_act = np.full((1, 5), -1)
+        hist_obs = np.zeros((1, 5, *obs.shape[1:]), dtype=np.float32)
+        for slot, (view, act) in zip(range(5 - len(episode[-5:]), 5), episode[-5:], strict=True):
+            hist_obs[0, slot], hist_act[0, slot] = view, act
+        seen_acts.append(hist_act[0].tolist())
         action = session.act(state, partner)
-        seen.append(session.hist_act[0].tolist())
+        torch.testing.assert_close(session.last_prediction, policy.predict_partner(obs, hist_obs, hist_act),
+                                   rtol=1e-5, atol=1e-6)
         partner = step % 6  # the partner's (seat 0) action this step
+        episode.append((obs[0], partner))
         state = engine.step(state, np.array([[partner, action]])).state
-    assert seen[0] == [-1, -1, -1, -1, -1]
-    assert seen[1] == [-1, -1, -1, -1, 0]
-    assert seen[3] == [-1, -1, 0, 1, 2]
-    assert seen[4] == [-1] * 5  # the engine reset after 4 steps: nothing of the last episode remains
-    assert seen[6] == [-1, -1, -1, 4, 5]
+    assert seen_acts[0] == [-1, -1, -1, -1, -1] and seen_acts[1] == [-1, -1, -1, -1, 0]
+    assert seen_acts[3] == [-1, -1, 0, 1, 2]
+    assert seen_acts[4] == [-1] * 5  # the engine reset after 4 steps: nothing of the last episode remains
+    assert seen_acts[6] == [-1, -1, -1, 4, 5]
+
+
+def test_batched_play_equals_one_session_per_game():
+    policy = _session_policy()
+    policy.deterministic = True
+    engine = Engine(policy.layout, horizon=6)
+    batched = policy.batched_session(layout=policy.layout, seat=0, batch_size=3, seed=0)
+    sessions = [policy.session(layout=policy.layout, seat=0, seed=0) for _ in range(3)]
+    state = engine.reset(3)
+    rng = np.random.default_rng(0)
+    last = np.full(3, -1)
+    for _ in range(9):
+        actions = batched.act_batch(state, last)
+        for i, session in enumerate(sessions):
+            assert session.act(state.index(i), None if last[i] < 0 else int(last[i])) == actions[i]
+            np.testing.assert_allclose(session.last_prediction[0].numpy(), batched.partner_prediction[i],
+                                       rtol=1e-5, atol=1e-6)
+        last = rng.integers(0, 6, size=3)
+        state = engine.step(state, np.stack([actions, last], axis=1)).state
 
 
 def test_session_refuses_another_layout():

@@ -251,8 +251,6 @@ def test_e3t_policies_play_the_same_games_batched_as_in_per_game_server_sessions
     import torch
 
     from agents.overcooked.encoding import LOSSLESS_CHANNELS
-    from agents.play import ObservationBatched
-
     torch.manual_seed(0)
     config = networks.NetworkConfig(in_channels=LOSSLESS_CHANNELS, height=TINY.height, width=TINY.width)
     policy = e3t.E3TPolicy(policy_net=networks.PolicyNet(config), predictor=networks.PartnerPredictor(config),
@@ -260,7 +258,7 @@ def test_e3t_policies_play_the_same_games_batched_as_in_per_game_server_sessions
     engine = Engine(TINY, horizon=30, auto_reset=False)
     partner = CyclePolicy(COOK_CYCLE)
     batched = open_batched_session(policy, layout=TINY, seat=1, batch_size=3, seed=0)
-    assert isinstance(batched, ObservationBatched)
+    assert isinstance(batched, e3t.E3TBatched)
     runs = []
     for e3t_side in (Recording(batched), Recording(PerGameSessions(policy, layout=TINY, seat=1, batch_size=3,
                                                                    seed=0))):
