@@ -118,6 +118,10 @@ class TrainConfig:
     ent_coef: float = 0.01
     """Entropy-bonus coefficient. The public code's 0.1 held cramped_room self-play at an entropy of ~1.66
     nats and a sparse return of ~86 from 1.0M to 1.26M steps; 0.01 passed 170 by 1.25M."""
+    ent_anneal_steps: int = 0
+    """Steps over which ent_coef anneals linearly to 0 (0: constant). At a constant 0.01 the cramped_room
+    E3T policy kept ~1.1 nats of entropy to 5M steps, so a partner-action predictor cannot pass ~0.38
+    accuracy against its eps = 0.5 mixture (``coord/partner_pred_ceiling``)."""
     max_grad_norm: float = 0.1
     """Gradient-norm clip (policy)."""
     shaping_horizon: int = 2_500_000
@@ -521,6 +525,8 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
         timing = dict.fromkeys(("engine", "encode", "forward", "update_forward", "update_backward",
                                 "pred_forward", "pred_backward"), 0.0)
         shaping = linear_schedule(global_step, start=1.0, end=0.0, horizon=config.shaping_horizon)
+        ent_coef = (linear_schedule(global_step, start=config.ent_coef, end=0.0, horizon=config.ent_anneal_steps)
+                    if config.ent_anneal_steps > 0 else config.ent_coef)
         finished_sparse: list[float] = []
         finished_shaped: list[float] = []
         pred_hits = 0
@@ -622,7 +628,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
                                                                advantages=normalize(b_adv[mb]), clip=config.clip)
                 v_loss = ppo_value_loss(new_value=new_value, old_value=b_values[mb], returns=b_returns[mb],
                                         clip=config.clip if config.clip_value else None)
-                loss = pg_loss - config.ent_coef * entropy + config.vf_coef * v_loss
+                loss = pg_loss - ent_coef * entropy + config.vf_coef * v_loss
                 t1 = time.perf_counter()
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -672,6 +678,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
             "charts/shaped_return": float(np.mean(finished_shaped)) if finished_shaped else math.nan,
             "charts/episodes": float(len(finished_sparse)),
             "charts/shaping_weight": shaping,
+            "charts/ent_coef": ent_coef,
             "coord/partner_pred_accuracy": pred_hits / config.batch_size if predictor is not None else math.nan,
             "coord/partner_pred_ceiling": pred_ceiling / config.batch_size if predictor is not None else math.nan,
             "coord/partner_pred_loss": float(np.mean(pred_losses)) if pred_losses else math.nan,

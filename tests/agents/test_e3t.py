@@ -249,3 +249,11 @@ def test_sigterm_finishes_the_update_and_leaves_a_resumable_run(tmp_path):
     steps = int(stopped.metrics["step"])
     done = train(dataclasses.replace(config, total_steps=steps), out=run, resume=True, progress=False)
     assert (run / "final.safetensors").is_file() and done.metrics["step"] == steps
+
+
+def test_the_entropy_coefficient_anneals_linearly_to_zero_when_asked(tmp_path):
+    train(_tiny_config(ent_anneal_steps=240), out=tmp_path / "anneal", progress=False)
+    train(_tiny_config(), out=tmp_path / "constant", progress=False)
+    annealed = [r["charts/ent_coef"] for r in read_metrics(tmp_path / "anneal" / "metrics.csv")]
+    assert annealed == pytest.approx([0.01, 0.01 * 2 / 3, 0.01 / 3])  # at steps 0, 80, 160 of 240
+    assert [r["charts/ent_coef"] for r in read_metrics(tmp_path / "constant" / "metrics.csv")] == [0.01] * 3
