@@ -33,7 +33,7 @@ WITHIN_LAYOUT: tuple[str, ...] = ("alternate", "blocked")
 BUILTIN_TUTORIAL_PARTNERS: tuple[str, ...] = ("stay",)
 AGENT_PLACEHOLDER = "{agent}"
 
-_NAME = re.compile(r"^[a-z][a-z0-9_\-]*$")
+_NAME = re.compile(r"^[a-z][a-z0-9_.\-]*$")  # "." for checkpoint names such as e3t_..._eps0.5_s0
 _COLOUR = re.compile(r"^#[0-9a-fA-F]{6}$")
 
 
@@ -363,7 +363,7 @@ class _Table:
         return value
 
     def name(self, key: str) -> str:
-        return self.string(key, pattern=_NAME, pattern_doc="lower-case letters, digits, '_' or '-', "
+        return self.string(key, pattern=_NAME, pattern_doc="lower-case letters, digits, '_', '.' or '-', "
                                                             "starting with a letter")
 
     def choice(self, key: str, options: tuple[str, ...], *, default: str | None = None) -> str:

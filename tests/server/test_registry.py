@@ -75,3 +75,15 @@ def test_two_checkpoints_with_the_same_agent_name_keep_the_first(tmp_path):
 def test_an_unknown_agent_name_raises_key_error_listing_the_known_ones():
     with pytest.raises(KeyError, match="known agents: random, stay"):
         AgentRegistry().get("e3t")
+
+
+def test_the_demo_protocol_runs_with_the_shipped_checkpoints():
+    from agents.e3t import SHIPPED_DIR
+    from server.registry import default_loader
+    from server.study_agents import resolve_agents
+    from study.protocol import load_protocol, shipped_protocols
+
+    registry = AgentRegistry.from_folder(SHIPPED_DIR, loader=default_loader())
+    table = resolve_agents(load_protocol(shipped_protocols()["demo"]), registry, agent_map={})
+    assert table.missing == ()
+    assert table.get("e3t_cramped_room_eps0.5_s0", "cramped_room") == "e3t_cramped_room_eps0.5_s0"
