@@ -826,9 +826,12 @@ def plot_runs(runs: Sequence[Path], *, out: Path) -> None:
         steps = np.array([r["step"] for r in rows])
         ret = np.array([r["charts/sparse_return"] for r in rows])
         acc = np.array([r.get("coord/partner_pred_accuracy", math.nan) for r in rows])
-        ax_ret.plot(steps, ret, label=label)
+        ceiling = np.array([r.get("coord/partner_pred_ceiling", math.nan) for r in rows])
+        (line,) = ax_ret.plot(steps, ret, label=label)
         if np.isfinite(acc).any():
-            ax_acc.plot(steps, acc, label=label)
+            ax_acc.plot(steps, acc, label=label, color=line.get_color())
+        if np.isfinite(ceiling).any():  # the best any predictor could do against that partner
+            ax_acc.plot(steps, ceiling, ls="--", lw=0.8, color=line.get_color(), label=f"{label}: ceiling")
     ax_ret.set(xlabel="environment steps", ylabel="sparse return per 400-step episode", title="training return")
     ax_acc.set(xlabel="environment steps", ylabel="accuracy", title="partner-prediction accuracy", ylim=(0, 1))
     ax_acc.axhline(1 / NUM_ACTIONS, color="gray", ls=":", label="uniform guess")
