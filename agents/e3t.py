@@ -234,6 +234,7 @@ class E3TPolicy(Policy):
         self.context_len = policy_net.config.context_len
         self.deterministic = deterministic
         self.info = info or PolicyInfo(name="e3t", algorithm="e3t", layout=layout.name)
+        self._pad: torch.Tensor | None = None  # the predictor's pair embedding of an empty history slot
 
     @torch.no_grad()
     def predict_partner(self, obs: torch.Tensor | np.ndarray, hist_obs: torch.Tensor | np.ndarray,
@@ -259,6 +260,58 @@ class E3TPolicy(Policy):
         actions = probs.argmax(dim=1) if deterministic else torch.multinomial(probs, 1, generator=generator)[:, 0]
         return actions.numpy().astype(np.int64), probs, pred
 
+    def _pad_pair(self) -> torch.Tensor:
+        if self._pad is None and self.predictor is not None:
+            with torch.no_grad():
+                self._pad = self.predictor.pad_pair()
+        assert self._pad is not None
+        return self._pad
+
+    @torch.no_grad()
+    def step_games(self, obs: np.ndarray, history: GameHistory, partner_last_actions: np.ndarray | Sequence[int],
+                   timestep: np.ndarray) -> tuple[torch.Tensor, torch.Tensor | None, GameHistory]:
+        """One step of B games: action probabilities (B, 6), the predicted partner action (B, 6) or
+        None, and the updated history. ``obs`` (B, 26, H, W) is each game's own view, ``timestep``
+        (B,) its time in the episode and ``partner_last_actions`` (B,) -1 on a game's first step."""
+        obs_t = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        pred = None
+        predictor = self.predictor
+        if predictor is not None:
+            last = torch.as_tensor(np.asarray(partner_last_actions, dtype=np.int64))
+            fresh = (last < 0) | torch.from_numpy(np.asarray(timestep) == 0)
+            ring = torch.cat([history.ring[:, 1:], predictor.pair(history.prev_emb, last).unsqueeze(1)], dim=1)
+            ring[fresh] = self._pad_pair()
+            emb = predictor.embed(obs_t)
+            pred = torch.softmax(predictor.logits_from(emb, ring), dim=1)
+            history = GameHistory.__new__(GameHistory)
+            history.ring, history.prev_emb = ring, emb
+        logits, _ = self.policy_net(obs_t, pred)
+        return torch.softmax(logits, dim=1), pred, history
+
+    def act_many(self, sessions: Sequence[PolicySession], states: Sequence[State],
+                 partner_last_actions: Sequence[int | None]) -> list[int]:
+        """What each of its sessions' ``act`` would return, computed in one forward pass (the server
+        batches the games that share this policy); each session keeps its own history and random stream."""
+        own = [s for s in sessions if isinstance(s, E3TSession) and s.policy is self]
+        if len(own) != len(sessions):
+            raise ValueError("act_many takes sessions of this policy only")
+        for state in states:
+            if state.batch_size != 1:
+                raise ValueError(f"a session acts on a batch of one state, got {state.batch_size}")
+        games = [s.batched for s in own]
+        obs = np.concatenate([g.view(state) for g, state in zip(games, states, strict=True)])
+        last = [-1 if a is None else int(a) for a in partner_last_actions]
+        timestep = np.concatenate([state.timestep for state in states])
+        probs, pred, history = self.step_games(obs, GameHistory.cat([g.history for g in games]), last, timestep)
+        actions = []
+        for i, (session, game) in enumerate(zip(own, games, strict=True)):
+            game.history = history.row(i)
+            row = probs[i:i + 1]
+            action = row.argmax(dim=1) if self.deterministic else torch.multinomial(row, 1, generator=game.generator)
+            game.last_prediction = session.last_prediction = None if pred is None else pred[i:i + 1]
+            actions.append(int(action.flatten()[0]))
+        return actions
+
     def _check_seat_and_layout(self, layout: Layout, seat: int) -> None:
         if seat not in (0, 1):
             raise ValueError(f"seat must be 0 or 1, got {seat}")
@@ -273,6 +326,31 @@ class E3TPolicy(Policy):
         """``seat`` of ``batch_size`` games at once (the evaluation harness's path, see ``agents.play``)."""
         self._check_seat_and_layout(layout, seat)
         return E3TBatched(self, seat=seat, batch_size=batch_size, seed=seed)
+
+
+class GameHistory:
+    """The partner history of B games as the predictor needs it: the last k pair embeddings (oldest
+    first) and the predictor's embedding of each game's previous view."""
+
+    def __init__(self, policy: E3TPolicy, batch_size: int) -> None:
+        predictor = policy.predictor
+        if predictor is None:
+            self.ring = self.prev_emb = torch.empty(batch_size, 0)
+            return
+        self.ring = policy._pad_pair().expand(batch_size, policy.context_len, -1).clone()
+        self.prev_emb = torch.zeros(batch_size, predictor.trunk.out_dim)
+
+    @staticmethod
+    def cat(histories: Sequence[GameHistory]) -> GameHistory:
+        joined = GameHistory.__new__(GameHistory)
+        joined.ring = torch.cat([h.ring for h in histories])
+        joined.prev_emb = torch.cat([h.prev_emb for h in histories])
+        return joined
+
+    def row(self, i: int) -> GameHistory:
+        part = GameHistory.__new__(GameHistory)
+        part.ring, part.prev_emb = self.ring[i:i + 1], self.prev_emb[i:i + 1]
+        return part
 
 
 class E3TBatched:
@@ -291,35 +369,18 @@ class E3TBatched:
         self.encoder = LosslessEncoder(Engine(policy.layout, rules=policy.rules,  # type: ignore[arg-type]
                                               horizon=policy.horizon))
         self.generator = torch.Generator().manual_seed(int(seed))
-        predictor = policy.predictor
-        with torch.no_grad():
-            self.pad = predictor.pad_pair() if predictor is not None else None
-        self.ring: torch.Tensor | None = None  # (B, k, hidden) pair embeddings, oldest first
-        self.prev_emb: torch.Tensor | None = None  # (B, D) the predictor's embedding of the last view
+        self.history = GameHistory(policy, batch_size)
         self.partner_prediction: np.ndarray | None = None
         self.last_prediction: torch.Tensor | None = None
 
-    @torch.no_grad()
+    def view(self, state: State) -> np.ndarray:
+        return self.encoder.encode(state)[:, self.seat]
+
     def act_batch(self, state: State, partner_last_actions: np.ndarray) -> np.ndarray:
         """(B,) actions; ``partner_last_actions`` (B,) is -1 on a game's first step (its history is empty)."""
-        policy, predictor = self.policy, self.policy.predictor
-        obs = torch.from_numpy(self.encoder.encode(state)[:, self.seat])
-        pred = None
-        if predictor is not None and self.pad is not None:
-            last = torch.as_tensor(np.asarray(partner_last_actions, dtype=np.int64))
-            fresh = (last < 0) | torch.from_numpy(np.asarray(state.timestep) == 0)
-            if self.ring is None or self.prev_emb is None:
-                self.ring = self.pad.expand(len(last), policy.context_len, -1).clone()
-            else:
-                newest = predictor.pair(self.prev_emb, last).unsqueeze(1)
-                self.ring = torch.cat([self.ring[:, 1:], newest], dim=1)
-            self.ring[fresh] = self.pad
-            emb = predictor.embed(obs)
-            pred = torch.softmax(predictor.logits_from(emb, self.ring), dim=1)
-            self.prev_emb = emb
-        logits, _ = policy.policy_net(obs, pred)
-        probs = torch.softmax(logits, dim=1)
-        actions = (probs.argmax(dim=1) if policy.deterministic
+        probs, pred, self.history = self.policy.step_games(self.view(state), self.history, partner_last_actions,
+                                                           np.asarray(state.timestep))
+        actions = (probs.argmax(dim=1) if self.policy.deterministic
                    else torch.multinomial(probs, 1, generator=self.generator)[:, 0])
         self.last_prediction = pred
         self.partner_prediction = None if pred is None else pred.numpy().astype(np.float64)
@@ -327,7 +388,9 @@ class E3TBatched:
 
 
 class E3TSession(PolicySession):
-    """One E3T policy in one seat of one game (the study server's path): ``E3TBatched`` with B = 1."""
+    """One E3T policy in one seat of one game (the study server's path): ``E3TBatched`` with B = 1.
+
+    The server may step several such sessions in one forward pass with ``E3TPolicy.act_many``."""
 
     def __init__(self, policy: E3TPolicy, *, seat: int, seed: int) -> None:
         self.policy = policy
@@ -340,12 +403,7 @@ class E3TSession(PolicySession):
         self.last_prediction: torch.Tensor | None = None
 
     def act(self, state: State, partner_last_action: int | None) -> int:
-        if state.batch_size != 1:
-            raise ValueError(f"a session acts on a batch of one state, got {state.batch_size}")
-        last = np.array([-1 if partner_last_action is None else int(partner_last_action)], dtype=np.int64)
-        action = int(self.batched.act_batch(state, last)[0])
-        self.last_prediction = self.batched.last_prediction
-        return action
+        return self.policy.act_many([self], [state], [partner_last_action])[0]
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:

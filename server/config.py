@@ -65,6 +65,9 @@ class Settings(BaseSettings):
     """A connection that has had this many messages dropped for the rate is closed (code 4429)."""
     inference_threads: int = Field(default=2, ge=1, le=64)
     """Worker threads for checkpoint agents' inference (scripted agents act inline)."""
+    inference_batch_ms: float = Field(default=2.0, ge=0, le=50)
+    """Games of the same checkpoint agent that ask for an action within this window share one forward
+    pass (``server.batcher``); 0 turns batching off. Each game asks a tick ahead, so a few ms cost nothing."""
     torch_threads: int = Field(default=1, ge=1, le=64)
     """torch intra-op threads while serving: one sample per call gains nothing from more, and
     they would fight the inference pool and the event loop for the cores."""

@@ -27,6 +27,7 @@ from agents.overcooked.engine import STAY, Engine, RulesName, State
 from agents.overcooked.layouts import Layout
 from agents.overcooked.state_dict import state_to_dict
 from agents.policy import Policy, PolicySession
+from server.batcher import InferenceBatcher
 from server.inputs import InputBuffer, KeyPress
 from server.metrics import Metrics
 from server.models import Round, RoundStatus
@@ -67,7 +68,8 @@ class GameSession:
     def __init__(self, *, round_id: int, layout: Layout, policy: Policy, human_seat: int, seed: int,
                  tick_s: float, round_steps: int, rules: RulesName, input_capacity: int,
                  ready_timeout_s: float, max_pending_rows: int, agent_label: str, colours: tuple[str, str],
-                 recorder: Recorder, metrics: Metrics, inference_pool: Executor | None) -> None:
+                 recorder: Recorder, metrics: Metrics, inference_pool: Executor | None,
+                 batcher: InferenceBatcher | None = None) -> None:
         if human_seat not in (0, 1):
             raise ValueError(f"human_seat must be 0 or 1, got {human_seat}")
         self.round_id = round_id
@@ -84,6 +86,7 @@ class GameSession:
         self.inputs = InputBuffer(capacity=input_capacity)
         self._agent: PolicySession = policy.session(layout=layout, seat=self.agent_seat, seed=seed)
         self._pool = inference_pool  # None: act inline on the event loop (scripted agents take microseconds)
+        self._batcher = batcher  # set: one forward pass with the other games of this policy (server.batcher)
         self._recorder = recorder
         self._metrics = metrics
         self._ready_timeout_s = ready_timeout_s
@@ -245,6 +248,8 @@ class GameSession:
                 agent_next.cancel()  # the round is over: nobody will read this action
                 return
             agent_action = await agent_next  # normally long done: it was started a tick ago
+            if not 0 <= agent_action <= 5:
+                raise ValueError(f"agent {self.policy.info.name!r} returned action {agent_action}")
             # Lateness is measured when the step is applied, so waiting for the agent counts too.
             late = loop.time() - deadline
             missed = int(late // self.tick_s) if late >= self.tick_s else 0
@@ -285,8 +290,10 @@ class GameSession:
                 agent_next = self._agent_action(self.state, int(actions[0, self.human_seat]))
 
     def _agent_action(self, state: State, partner_last_action: int | None) -> asyncio.Future[int]:
-        """The agent's next action as a future: computed inline, or on the inference pool."""
+        """The agent's next action as a future: computed inline, on the inference pool, or batched."""
         loop = asyncio.get_running_loop()
+        if self._batcher is not None:
+            return self._batcher.submit(self.policy, self._agent, state, partner_last_action)
         if self._pool is None:
             future: asyncio.Future[int] = loop.create_future()
             try:
@@ -299,9 +306,7 @@ class GameSession:
     def _timed_act(self, state: State, partner_last_action: int | None) -> int:
         started = time.perf_counter()
         action = int(self._agent.act(state, partner_last_action))
-        self._metrics.inference_ms.append((time.perf_counter() - started) * 1000.0)
-        if not 0 <= action <= 5:
-            raise ValueError(f"agent {self.policy.info.name!r} returned action {action}")
+        self._metrics.inferred(games=1, ms=(time.perf_counter() - started) * 1000.0)
         return action
 
     async def _finish(self, status: RoundStatus, detail: str) -> None:

@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from agents.overcooked.engine import STAY, Engine, RulesName
 from agents.overcooked.layouts import load_layout
 from agents.policy import ScriptedPolicy
+from server.batcher import InferenceBatcher, can_batch
 from server.config import Settings
 from server.db import Database
 from server.game import DEFAULT_COLOURS, GameSession
@@ -38,6 +39,9 @@ class GameManager:
         self.metrics = metrics
         self._games: dict[int, GameSession] = {}
         self._pool = ThreadPoolExecutor(max_workers=settings.inference_threads, thread_name_prefix="inference")
+        self._batcher = (InferenceBatcher(self._pool, window_s=settings.inference_batch_ms / 1000.0,
+                                          on_batch=lambda games, ms: metrics.inferred(games=games, ms=ms))
+                         if settings.inference_batch_ms > 0 else None)
 
     def __len__(self) -> int:
         return len(self._games)
@@ -78,7 +82,8 @@ class GameManager:
             tick_s=tick / 1000.0, round_steps=steps, rules=rules, input_capacity=self.settings.input_buffer,
             ready_timeout_s=self.settings.ready_timeout_s, max_pending_rows=self.settings.max_pending_rows,
             agent_label=agent_label, colours=colours or DEFAULT_COLOURS, recorder=self.recorder,
-            metrics=self.metrics, inference_pool=None if isinstance(policy, ScriptedPolicy) else self._pool)
+            metrics=self.metrics, inference_pool=None if isinstance(policy, ScriptedPolicy) else self._pool,
+            batcher=self._batcher if can_batch(policy) else None)
         def ended(finished: GameSession) -> None:
             self._forget(finished)
             if on_end is not None:

@@ -36,6 +36,7 @@ class Metrics:
     def reset(self) -> None:
         self.lateness_ms: deque[float] = deque(maxlen=self._window)
         self.inference_ms: deque[float] = deque(maxlen=self._window)
+        self.inference_batch: deque[float] = deque(maxlen=self._window)  # games per forward pass
         self.write_ms: deque[float] = deque(maxlen=self._window)
         self.gc_pause_ms: deque[float] = deque(maxlen=self._window)
         self.gc_cpu_ms: deque[float] = deque(maxlen=self._window)
@@ -83,6 +84,11 @@ class Metrics:
         gc.callbacks.append(callback)
         return lambda: gc.callbacks.remove(callback)
 
+    def inferred(self, *, games: int, ms: float) -> None:
+        """One forward pass of a batch of ``games`` took ``ms`` (called from the inference pool)."""
+        self.inference_ms.append(ms)
+        self.inference_batch.append(float(games))
+
     def game_ended(self, status: str) -> None:
         self.games_ended[status] = self.games_ended.get(status, 0) + 1
 
@@ -98,6 +104,7 @@ class Metrics:
             "missed_ticks": self.missed_ticks,
             "tick_lateness_ms": percentiles(self.lateness_ms),
             "inference_ms": percentiles(self.inference_ms),
+            "inference_batch": percentiles(self.inference_batch),
             "db_write_ms": percentiles(self.write_ms),
             "gc_pause_ms": percentiles(self.gc_pause_ms),
             "gc_cpu_ms": percentiles(self.gc_cpu_ms),

@@ -177,6 +177,31 @@ def test_batched_play_equals_one_session_per_game():
         state = engine.step(state, np.stack([actions, last], axis=1)).state
 
 
+def test_act_many_equals_each_session_acting_alone():
+    # Three games of one policy at different points (one restarts mid-way), sampled: one forward pass
+    # for all of them must give each game exactly the actions and predictions it gets on its own.
+    policy = _session_policy()
+    engine = Engine(policy.layout, horizon=5)
+    alone = [policy.session(layout=policy.layout, seat=1, seed=s) for s in (1, 2, 3)]
+    together = [policy.session(layout=policy.layout, seat=1, seed=s) for s in (1, 2, 3)]
+    states = [engine.reset(1) for _ in range(3)]
+    for _ in range(2):  # game 0 starts two steps ahead of the others
+        states[0] = engine.step(states[0], np.array([[0, 4]])).state
+    last: list[int | None] = [None, None, None]
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        batched = policy.act_many(together, states, last)
+        for i in range(3):
+            assert alone[i].act(states[i], last[i]) == batched[i]
+            torch.testing.assert_close(together[i].last_prediction, alone[i].last_prediction, rtol=1e-5, atol=1e-6)
+        partner = [int(a) for a in rng.integers(0, 6, size=3)]
+        states = [engine.step(st, np.array([[p, a]])).state
+                  for st, p, a in zip(states, partner, batched, strict=True)]
+        last = list(partner)
+    with pytest.raises(ValueError, match="sessions of this policy"):
+        _session_policy().act_many(together, states, last)
+
+
 def test_session_refuses_another_layout():
     policy = _session_policy()
     other = parse_grid(["XXPXX", "O  2O", "X1  X", "XDXSX"], name="other")
