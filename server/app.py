@@ -21,7 +21,7 @@ from server.auth import AdminAuth, hash_password
 from server.config import Settings
 from server.db import Database
 from server.flow_service import StudyService
-from server.manager import GameManager, recover_unfinished_rounds, warm_up_engine
+from server.manager import GameManager, recover_unfinished_rounds, warm_up_agents, warm_up_engine
 from server.metrics import Metrics
 from server.recorder import Recorder
 from server.registry import AgentRegistry, Loader, default_loader
@@ -75,6 +75,7 @@ def create_app(settings: Settings | None = None, *, loader: Loader | None | obje
         if "torch" in sys.modules:  # loaded by the checkpoints; the server never imports it itself
             sys.modules["torch"].set_num_threads(settings.torch_threads)
         log.info("agents: %s; engine ready in %.2f s", ", ".join(registry.names()), warm_up_engine())
+        log.info("agents warmed up in %.2f s", warm_up_agents(registry))
         metrics = Metrics()
         unhook_gc = metrics.watch_gc()
         recorder = Recorder(db=db, metrics=metrics, interval_s=settings.flush_interval_s,

@@ -121,6 +121,22 @@ def warm_up_engine() -> float:
     return time.perf_counter() - started
 
 
+def warm_up_agents(registry: AgentRegistry) -> float:
+    """One action from every checkpoint agent on its layout, so that torch's one-time set-up (about
+    1.5 s on the first forward pass of the process) happens before any game, not in the first
+    batch of live games' ticks. Returns the seconds taken."""
+    started = time.perf_counter()
+    for policy in registry:
+        if isinstance(policy, ScriptedPolicy) or policy.info.layout is None:
+            continue
+        try:
+            board = load_layout(policy.info.layout)
+            policy.session(layout=board, seat=0, seed=0).act(Engine(board, horizon=2).reset(1), None)
+        except Exception:  # its games will fail with the same error; the other agents still serve
+            log.exception("agent %s failed its warm-up action", policy.info.name)
+    return time.perf_counter() - started
+
+
 def recover_unfinished_rounds(db: Database) -> int:
     """Rounds a previous process left running or waiting are marked interrupted or abandoned.
 
