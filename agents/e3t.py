@@ -210,8 +210,11 @@ def mixture_probs(partner_logits: torch.Tensor, *, eps: float) -> torch.Tensor:
 class E3TPolicy(Policy):
     """A trained E3T / self-play policy (and later MEP / FCP / PBT, which share the networks).
 
-    Sessions (``session(layout=..., seat=...)``) serve the study server and one-game evaluation.
-    Batched evaluation uses ``act_batch(obs, hist_obs, hist_act, deterministic=...)`` directly:
+    Sessions (``session(layout=..., seat=...)``) serve the study server, which steps several at once
+    with ``act_many``; ``batched_session`` plays B games for the evaluation harness. All three keep the
+    partner history as pair embeddings and step through ``step_games``. ``act_batch(obs, hist_obs,
+    hist_act, deterministic=...)`` computes the same from an explicit history (the reference the
+    sessions are tested against):
 
     - ``obs``: (B, 26, H, W) the acting player's own lossless view (``LosslessEncoder`` ``[:, seat]``);
     - ``hist_obs``: (B, k, 26, H, W) that player's views at the last k steps, oldest first;

@@ -3,6 +3,11 @@
 A ``Policy`` is loaded once (from a checkpoint, or a scripted rule); each game gets its own
 ``PolicySession``, which keeps whatever partner history the policy needs (E3T's last five
 observations and partner actions). Sessions act on engine states of a batch of one.
+
+Two optional, faster paths a policy may offer: ``batched_session(...)`` plays one seat of B games
+that start together (the evaluation harness, see ``agents.play``), and ``act_many(sessions,
+states, partner_last_actions)`` steps several of its own sessions of separate games in one forward
+pass, returning what each session's ``act`` would (the study server, see ``server.batcher``).
 """
 
 from __future__ import annotations
