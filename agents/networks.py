@@ -67,6 +67,10 @@ class ConvTrunk(nn.Module):
         self.out_dim = channels * (height - 2) * (width - 2)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        # Channels-last input: oneDNN's kernels for these small convs run faster on it (PPO update,
+        # forward + backward + Adam at minibatch 2,000, one thread, both layouts alternated in one process:
+        # +18% on cramped_room's 5x4 grid, +38% on asymmetric_advantages' 9x5). Same values, other layout.
+        obs = obs.contiguous(memory_format=torch.channels_last)
         x = F.leaky_relu(self.conv1(obs), LEAKY_SLOPE)
         x = F.leaky_relu(self.conv2(x), LEAKY_SLOPE)
         x = F.leaky_relu(self.conv3(x), LEAKY_SLOPE)
