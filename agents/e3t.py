@@ -934,8 +934,9 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
         shutil.rmtree(directory / "partial" / name, ignore_errors=True)  # superseded by the finished run
     else:  # everything the run needs to resume (MEP's stage 1 has no checkpoint yet, but pool snapshots)
         dest_dir = directory / "partial" / name
-        shutil.rmtree(dest_dir, ignore_errors=True)
-        shutil.copytree(run, dest_dir, ignore=shutil.ignore_patterns("tb", "*.tmp"))
+        if dest_dir.resolve() != run.resolve():  # a run resumed in place is already there
+            shutil.rmtree(dest_dir, ignore_errors=True)
+            shutil.copytree(run, dest_dir, ignore=shutil.ignore_patterns("tb", "*.tmp"))
         dest = dest_dir / CHECKPOINT_FILE
     if dest.is_file():
         header = read_header(dest)

@@ -253,6 +253,9 @@ def test_shipping_a_finished_run_retires_its_partial_state(tmp_path):
     train(_tiny_config(), out=tmp_path / "run", progress=False, max_updates=1)
     ship_run(tmp_path / "run", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
     assert (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7" / "resume.pt").is_file()
+    in_place = tmp_path / "ckpt" / "partial" / "e3t_tiny_s7"
+    ship_run(in_place, name="e3t_tiny_s7", directory=tmp_path / "ckpt")  # shipping a run onto itself keeps it
+    assert (in_place / "resume.pt").is_file()
     train(_tiny_config(), out=tmp_path / "run", resume=True, progress=False)
     ship_run(tmp_path / "run", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
     assert (tmp_path / "ckpt" / "e3t_tiny_s7.safetensors").is_file()
