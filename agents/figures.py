@@ -9,7 +9,8 @@ paper                  file under ``--out``                       input
 =====================  =========================================  ============================================
 Figure 3(a)            matrix/figure3a_matrix_crossplay.png       the 100x100 matrix game, trained in the call
 Figure 7(b)            matrix/figure7b_eps_sweep.png              the same
-Table 2                h_proxy/summary.md (also ``table2.md``)    shipped checkpoints with H_proxy, both seats
+Table 2                table2.md (also h_proxy/summary.md)        shipped checkpoints with H_proxy, both seats;
+                                                                  training cost from ``--bench-json``
 Figure 4(a)            h_proxy/bars.png                           the same
 Figure 6               h_proxy/prediction.png                     the same (E3T's partner-prediction accuracy)
 Figure 3(b)            crossplay/crossplay.png                    shipped checkpoints with each other
@@ -38,6 +39,7 @@ from agents.overcooked.layouts import PAPER_LAYOUTS
 
 TRAINED_METHODS = ("e3t", "mep", "sp", "fcp", "pbt")
 STUDY_METHODS = ("e3t", "mep")  # the study compares these two; each layout should have both
+BENCH_JSON = Path("docs/results/bench_methods.json")
 PAPER_TABLE2 = {"sp": (0.5, 65.8), "pbt": (2.7, 66.8), "fcp": (7.6, 71.7), "mep": (17.9, 89.7), "e3t": (1.9, 114.1)}
 
 
@@ -84,11 +86,26 @@ def missing_study_agents(models: Sequence[ShippedModel], layouts: Sequence[str])
     return [f"{method} on {layout}" for method in STUDY_METHODS for layout in layouts if (method, layout) not in have]
 
 
-def table2_with_paper(summary_md: str) -> str:
-    """The harness's Table 2 followed by the paper's row for comparison."""
+def training_cost_markdown(bench: dict) -> str:
+    """Projected hours per method at equal step budgets, from ``bench methods --json``."""
+    settings = bench["settings"]
+    lines = [f"## Training cost on this machine (`python -m agents bench methods`, {settings['layout']}, "
+             f"{settings['budget']:.3g} env steps per trained policy, {settings['threads']} torch thread(s), "
+             f"population {settings['population']})", "", "| method | wall hours | CPU hours |", "|---|---|---|"]
+    lines += [f"| {m} | {bench['hours'][m]:.2f} | {bench['cpu_hours'][m]:.2f} |" for m in bench["hours"]]
+    ratio = bench.get("e3t_over_mep")
+    if ratio:
+        lines += ["", f"E3T / MEP: {ratio['wall']:.1%} of the wall time, {ratio['cpu']:.1%} of the CPU time "
+                      "(paper: 10.6%, with MEP at 1.1e7 steps per member)."]
+    return "\n".join(lines) + "\n"
+
+
+def table2_with_paper(summary_md: str, bench: dict | None = None) -> str:
+    """The harness's Table 2, the measured training cost when given, and the paper's row."""
     paper = " | ".join(f"{m}: {h} h / {r}" for m, (h, r) in PAPER_TABLE2.items())
-    return (summary_md + "\n## The paper's Table 2 (GPU hours on cramped_room / 5-layout average with H_proxy)\n\n"
-            + paper + "\n")
+    cost = "\n" + training_cost_markdown(bench) if bench else ""
+    return (summary_md + cost + "\n## The paper's Table 2 (GPU hours on cramped_room / 5-layout average with "
+            "H_proxy)\n\n" + paper + "\n")
 
 
 def draw_curves(models: Sequence[ShippedModel], *, metrics_dir: Path, out: Path, index: Index) -> None:
@@ -133,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
                             *common, "--out", str(out / "h_proxy")])
         if code == 0:
             summary = (out / "h_proxy" / "summary.md").read_text()
-            (out / "table2.md").write_text(table2_with_paper(summary))
+            bench = json.loads(args.bench_json.read_text()) if args.bench_json.is_file() else None
+            (out / "table2.md").write_text(table2_with_paper(summary, bench))
             index.drawn += [("Table 2", "table2.md"), ("Figure 4(a)", "h_proxy/bars.png")]
             if (out / "h_proxy" / "prediction.png").is_file():
                 index.drawn.append(("Figure 6", "h_proxy/prediction.png"))
@@ -182,5 +200,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=40, help="games per (agent, partner, layout, seat)")
     parser.add_argument("--study-export", type=Path, default=None,
                         help="a study export folder (participants.csv, rounds.csv, ...) for Figures 4(b) and 9")
+    parser.add_argument("--bench-json", type=Path, default=BENCH_JSON,
+                        help="training-cost figures for Table 2 (`bench methods --json`; default: %(default)s)")
     parser.add_argument("--skip-matrix", action="store_true", help="do not retrain the matrix game")
     parser.add_argument("--matrix-seeds", type=int, default=None, help="seeds per matrix-game method (default: 10)")

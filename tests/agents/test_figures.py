@@ -45,13 +45,18 @@ def test_only_finished_trained_agents_count_as_shipped(tmp_path):
 
 def test_figures_draws_what_the_shipped_set_allows_and_says_why_it_skips_the_rest(tmp_path, capsys):
     out = tmp_path / "figures"
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"settings": {"layout": "cramped_room", "budget": 5e6, "threads": 1, "population": 5},
+                                 "hours": {"e3t": 0.5, "mep": 2.0}, "cpu_hours": {"e3t": 0.5, "mep": 2.0},
+                                 "e3t_over_mep": {"wall": 0.25, "cpu": 0.25}}))
     assert main(["figures", "--checkpoints", str(_shipped(tmp_path)), "--out", str(out), "--episodes", "1",
-                 "--skip-matrix"]) == 0
+                 "--skip-matrix", "--bench-json", str(bench)]) == 0
     for name in ("table2.md", "h_proxy/bars.png", "h_proxy/prediction.png", "crossplay/crossplay.png",
                  "curves/cramped_room.png", "index.md"):
         assert (out / name).is_file(), name
     table = (out / "table2.md").read_text()
     assert "e3t" in table and "sp" in table and "114.1" in table  # ours, then the paper's row
+    assert "| mep | 2.00 | 2.00 |" in table and "E3T / MEP: 25.0%" in table
     index = (out / "index.md").read_text()
     assert "| Figure 3(b) | `crossplay/crossplay.png` |" in index
     assert "mep on cramped_room" in index and "no --study-export given" in index and "--skip-matrix" in index
