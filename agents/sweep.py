@@ -4,7 +4,9 @@
 finished (their folder holds ``final.safetensors``), resumes stopped ones (``resume.pt``) and
 starts the rest, each as one Ray task on a local Ray instance (or the cluster given by
 ``--address``). When every run is done it hands the final checkpoints to the evaluation
-harness. ``--no-ray`` runs the same plan serially in this process (no Ray needed); ``--only
+harness. ``--ship`` copies what ran into ``agents/checkpoints/`` (finished checkpoints, and the
+resumable state of runs a signal stopped, under ``partial/``). ``--no-ray`` runs the same plan
+serially in this process (no Ray needed), and a run stopped by SIGTERM ends it; ``--only
 'e3t_*'`` (repeatable, shell-style patterns on run names) runs part of the plan, to split a sweep
 across shells or machines. A run whose
 folder is missing but whose stopped state was committed under ``partial/<run name>/`` (what
@@ -186,8 +188,20 @@ def _run_in_process(argv: Sequence[str]) -> int:
     return int(main(list(argv)))
 
 
+STOPPED = -1  # the code of a run a signal stopped (its state saved) and of the runs not started after it
+
+
 def execute_serially(runs: list[Run], config: SweepConfig) -> list[int]:
-    return [_run_in_process(run.command()) for run in runs]
+    """One run after another; a run that a signal stopped (SIGTERM at the end of a session) ends the sweep."""
+    codes: list[int] = []
+    for run in runs:
+        code = _run_in_process(run.command())
+        if code == 0 and run.status() != "finished":
+            code = STOPPED
+        codes.append(code)
+        if code == STOPPED:
+            break
+    return codes + [STOPPED] * (len(runs) - len(codes))
 
 
 def execute_with_ray(runs: list[Run], config: SweepConfig, *, address: str | None = None) -> list[int]:
@@ -226,18 +240,36 @@ def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
     return chosen
 
 
-def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
-              only: Sequence[str] = ()) -> dict[str, Any]:
-    """Run what is not finished, then evaluate the finished runs; returns a summary."""
+def ship_runs(runs: Sequence[Run], directory: Path) -> list[str]:
+    """Ship every run that has something to ship (``agents.e3t.ship_run``): finished runs' checkpoints,
+    stopped runs' resumable state under ``partial/``; returns the names."""
+    from agents.e3t import ship_run
+
+    shipped = []
+    for run in runs:
+        if run.status() != "new":
+            ship_run(run.folder, name=run.name, directory=directory)
+            shipped.append(run.name)
+    return shipped
+
+
+def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True, only: Sequence[str] = (),
+              ship_to: Path | None = None) -> dict[str, Any]:
+    """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
+    runs; returns a summary."""
     runs = select(expand(config), only)
     seed_from_partial(runs, config.partial)
     todo = [r for r in runs if r.status() != "finished"]
     codes = executor(todo, config) if todo else []
-    failed = [r.name for r, code in zip(todo, codes, strict=True) if code != 0]
+    codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
+    failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED)]
+    stopped = [r.name for r, code in zip(todo, codes, strict=True) if code == STOPPED]
     finished = [r for r in runs if r.status() == "finished"]
     summary: dict[str, Any] = {"runs": len(runs), "skipped": len(runs) - len(todo), "ran": len(todo),
-                               "failed": failed, "finished": [r.name for r in finished]}
-    if evaluate and config.evaluate and finished and not failed:
+                               "failed": failed, "stopped": stopped, "finished": [r.name for r in finished]}
+    if ship_to is not None:
+        summary["shipped"] = ship_runs(todo, ship_to)
+    if evaluate and config.evaluate and finished and not failed and not stopped:
         eval_cfg = config.evaluate
         argv = ["evaluate", "--agents", *[str(r.folder / FINAL_FILE) for r in finished],
                 "--partners", *[str(p) for p in eval_cfg.get("partners", ["h_proxy"])],
@@ -254,6 +286,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ray", action="store_true", help="run the plan serially in this process")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and each run's status, run nothing")
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation at the end")
+    parser.add_argument("--ship", action="store_true",
+                        help="ship what ran to agents/checkpoints/ (finished checkpoints; a stopped run's resumable "
+                             "state under partial/, which the next session's sweep resumes)")
     parser.add_argument("--only", action="append", default=[], metavar="PATTERN",
                         help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
 
@@ -277,7 +312,13 @@ def run(args: argparse.Namespace) -> int:
         return execute_with_ray(todo, cfg, address=args.address)
 
     executor: Executor = execute_serially if args.no_ray else ray_executor
-    summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate, only=args.only)
+    from agents.e3t import SHIPPED_DIR
+
+    summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate, only=args.only,
+                        ship_to=SHIPPED_DIR if args.ship else None)
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
-          f"{len(summary['failed'])} failed {summary['failed'] or ''}")
+          f"{len(summary['failed'])} failed {summary['failed'] or ''}, {len(summary['stopped'])} stopped "
+          f"{summary['stopped'] or ''}")
+    if summary.get("shipped"):
+        print(f"shipped to {SHIPPED_DIR}: {', '.join(summary['shipped'])}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

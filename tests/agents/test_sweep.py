@@ -119,3 +119,25 @@ def test_only_that_matches_nothing_lists_the_runs(tmp_path, capsys):
     assert main(["sweep", str(path), "--dry-run", "--only", "mep_*"]) == 2
     err = capsys.readouterr().err
     assert "matches no run" in err and "sp_cramped_room_s0" in err
+
+
+def test_a_run_stopped_by_a_signal_ends_a_serial_sweep_and_ships_its_state(tmp_path, monkeypatch):
+    import agents.sweep as sweep
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1, 2])
+    started: list[str] = []
+
+    def fake_train(argv):
+        folder = Path(argv[argv.index("--out") + 1])
+        started.append(folder.name)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / RESUME_FILE).write_bytes(b"state")  # what SIGTERM leaves: resumable, not finished
+        return 0
+
+    shipped: list[str] = []
+    monkeypatch.setattr(sweep, "_run_in_process", fake_train)
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
+    assert started == ["sp_cramped_room_s0"]  # the next runs were not started into a dying session
+    assert summary["stopped"] == ["sp_cramped_room_s0", "sp_cramped_room_s1", "sp_cramped_room_s2"]
+    assert summary["failed"] == [] and shipped == summary["shipped"] == ["sp_cramped_room_s0"]
