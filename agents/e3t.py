@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import fcntl
 import json
 import math
 import os
@@ -950,11 +951,13 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
                  "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
                  "metrics": {}, "sha256": file_sha256(dest)}
     manifest = directory / MANIFEST_NAME
-    entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
-    entries[name] = entry
-    tmp = manifest.with_name(manifest.name + ".tmp")
-    tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
-    tmp.replace(manifest)
+    with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
+        entries[name] = entry
+        tmp = manifest.with_name(manifest.name + ".tmp")
+        tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
+        tmp.replace(manifest)
     return dest
 
 
