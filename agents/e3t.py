@@ -287,8 +287,7 @@ class E3TPolicy(Policy):
             ring[fresh] = self._pad_pair()
             emb = predictor.embed(obs_t)
             pred = torch.softmax(predictor.logits_from(emb, ring), dim=1)
-            history = GameHistory.__new__(GameHistory)
-            history.ring, history.prev_emb = ring, emb
+            history = GameHistory(ring, emb)
         logits, _ = self.policy_net(obs_t, pred)
         return torch.softmax(logits, dim=1), pred, history
 
@@ -332,29 +331,28 @@ class E3TPolicy(Policy):
         return E3TBatched(self, seat=seat, batch_size=batch_size, seed=seed)
 
 
+@dataclass
 class GameHistory:
     """The partner history of B games as the predictor needs it: the last k pair embeddings (oldest
     first) and the predictor's embedding of each game's previous view."""
 
-    def __init__(self, policy: E3TPolicy, batch_size: int) -> None:
-        predictor = policy.predictor
-        if predictor is None:
-            self.ring = self.prev_emb = torch.empty(batch_size, 0)
-            return
-        self.ring = policy._pad_pair().expand(batch_size, policy.context_len, -1).clone()
-        self.prev_emb = torch.zeros(batch_size, predictor.trunk.out_dim)
+    ring: torch.Tensor  # (B, k, hidden); (B, 0) for a policy without a predictor
+    prev_emb: torch.Tensor  # (B, D)
+
+    @staticmethod
+    def empty(policy: E3TPolicy, batch_size: int) -> GameHistory:
+        """B games before their first step: every slot is the padding."""
+        if policy.predictor is None:
+            return GameHistory(torch.empty(batch_size, 0), torch.empty(batch_size, 0))
+        return GameHistory(policy._pad_pair().expand(batch_size, policy.context_len, -1).clone(),
+                           torch.zeros(batch_size, policy.predictor.trunk.out_dim))
 
     @staticmethod
     def cat(histories: Sequence[GameHistory]) -> GameHistory:
-        joined = GameHistory.__new__(GameHistory)
-        joined.ring = torch.cat([h.ring for h in histories])
-        joined.prev_emb = torch.cat([h.prev_emb for h in histories])
-        return joined
+        return GameHistory(torch.cat([h.ring for h in histories]), torch.cat([h.prev_emb for h in histories]))
 
     def row(self, i: int) -> GameHistory:
-        part = GameHistory.__new__(GameHistory)
-        part.ring, part.prev_emb = self.ring[i:i + 1], self.prev_emb[i:i + 1]
-        return part
+        return GameHistory(self.ring[i:i + 1], self.prev_emb[i:i + 1])
 
 
 class E3TBatched:
@@ -373,7 +371,7 @@ class E3TBatched:
         self.encoder = LosslessEncoder(Engine(policy.layout, rules=policy.rules,  # type: ignore[arg-type]
                                               horizon=policy.horizon))
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.history = GameHistory(policy, batch_size)
+        self.history = GameHistory.empty(policy, batch_size)
         self.partner_prediction: np.ndarray | None = None
         self.last_prediction: torch.Tensor | None = None
 
