@@ -208,6 +208,13 @@ def mixture_probs(partner_logits: torch.Tensor, *, eps: float) -> torch.Tensor:
 # Playing policies (what checkpoints load into).
 
 
+def choose_actions(probs: torch.Tensor, *, deterministic: bool, generator: torch.Generator | None) -> torch.Tensor:
+    """(B,) int64 actions from (B, 6) probabilities: the most likely, or one sample per row."""
+    if deterministic:
+        return probs.argmax(dim=1)
+    return torch.multinomial(probs, 1, generator=generator)[:, 0]
+
+
 class E3TPolicy(Policy):
     """A trained E3T / self-play policy (and later MEP / FCP / PBT, which share the networks).
 
@@ -261,10 +268,10 @@ class E3TPolicy(Policy):
             pred = self.predict_partner(obs_t, hist_obs, hist_act)
         logits, _ = self.policy_net(obs_t, pred)
         probs = torch.softmax(logits, dim=1)
-        actions = probs.argmax(dim=1) if deterministic else torch.multinomial(probs, 1, generator=generator)[:, 0]
-        return actions.numpy().astype(np.int64), probs, pred
+        return choose_actions(probs, deterministic=deterministic, generator=generator).numpy(), probs, pred
 
-    def _pad_pair(self) -> torch.Tensor:
+    def pad_pair(self) -> torch.Tensor:
+        """The predictor's pair embedding of an empty history slot, computed once."""
         if self._pad is None and self.predictor is not None:
             with torch.no_grad():
                 self._pad = self.predictor.pad_pair()
@@ -284,7 +291,7 @@ class E3TPolicy(Policy):
             last = torch.as_tensor(np.asarray(partner_last_actions, dtype=np.int64))
             fresh = (last < 0) | torch.from_numpy(np.asarray(timestep) == 0)
             ring = torch.cat([history.ring[:, 1:], predictor.pair(history.prev_emb, last).unsqueeze(1)], dim=1)
-            ring[fresh] = self._pad_pair()
+            ring[fresh] = self.pad_pair()
             emb = predictor.embed(obs_t)
             pred = torch.softmax(predictor.logits_from(emb, ring), dim=1)
             history = GameHistory(ring, emb)
@@ -307,12 +314,11 @@ class E3TPolicy(Policy):
         timestep = np.concatenate([state.timestep for state in states])
         probs, pred, history = self.step_games(obs, GameHistory.cat([g.history for g in games]), last, timestep)
         actions = []
-        for i, (session, game) in enumerate(zip(own, games, strict=True)):
+        for i, game in enumerate(games):
             game.history = history.row(i)
-            row = probs[i:i + 1]
-            action = row.argmax(dim=1) if self.deterministic else torch.multinomial(row, 1, generator=game.generator)
-            game.last_prediction = session.last_prediction = None if pred is None else pred[i:i + 1]
-            actions.append(int(action.flatten()[0]))
+            game.last_prediction = None if pred is None else pred[i:i + 1]
+            actions.append(int(choose_actions(probs[i:i + 1], deterministic=self.deterministic,
+                                              generator=game.generator)[0]))
         return actions
 
     def _check_seat_and_layout(self, layout: Layout, seat: int) -> None:
@@ -344,7 +350,7 @@ class GameHistory:
         """B games before their first step: every slot is the padding."""
         if policy.predictor is None:
             return GameHistory(torch.empty(batch_size, 0), torch.empty(batch_size, 0))
-        return GameHistory(policy._pad_pair().expand(batch_size, policy.context_len, -1).clone(),
+        return GameHistory(policy.pad_pair().expand(batch_size, policy.context_len, -1).clone(),
                            torch.zeros(batch_size, policy.predictor.trunk.out_dim))
 
     @staticmethod
@@ -372,8 +378,12 @@ class E3TBatched:
                                               horizon=policy.horizon))
         self.generator = torch.Generator().manual_seed(int(seed))
         self.history = GameHistory.empty(policy, batch_size)
-        self.partner_prediction: np.ndarray | None = None
-        self.last_prediction: torch.Tensor | None = None
+        self.last_prediction: torch.Tensor | None = None  # (B, 6) after each step, None without a predictor
+
+    @property
+    def partner_prediction(self) -> np.ndarray | None:
+        """The last step's predicted partner action distribution, as ``agents.play`` reads it."""
+        return None if self.last_prediction is None else self.last_prediction.numpy().astype(np.float64)
 
     def view(self, state: State) -> np.ndarray:
         return self.encoder.encode(state)[:, self.seat]
@@ -382,11 +392,8 @@ class E3TBatched:
         """(B,) actions; ``partner_last_actions`` (B,) is -1 on a game's first step (its history is empty)."""
         probs, pred, self.history = self.policy.step_games(self.view(state), self.history, partner_last_actions,
                                                            np.asarray(state.timestep))
-        actions = (probs.argmax(dim=1) if self.policy.deterministic
-                   else torch.multinomial(probs, 1, generator=self.generator)[:, 0])
         self.last_prediction = pred
-        self.partner_prediction = None if pred is None else pred.numpy().astype(np.float64)
-        return actions.numpy().astype(np.int64)
+        return choose_actions(probs, deterministic=self.policy.deterministic, generator=self.generator).numpy()
 
 
 class E3TSession(PolicySession):
@@ -402,7 +409,11 @@ class E3TSession(PolicySession):
 
     def reset(self) -> None:
         self.batched = E3TBatched(self.policy, seat=self.seat, batch_size=1, seed=self.seed)
-        self.last_prediction: torch.Tensor | None = None
+
+    @property
+    def last_prediction(self) -> torch.Tensor | None:
+        """(1, 6): the partner action it predicted at its last step (None without a predictor)."""
+        return self.batched.last_prediction
 
     def act(self, state: State, partner_last_action: int | None) -> int:
         return self.policy.act_many([self], [state], [partner_last_action])[0]
