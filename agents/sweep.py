@@ -195,11 +195,8 @@ def execute_serially(runs: list[Run], config: SweepConfig) -> list[int]:
     """One run after another; a run that a signal stopped (SIGTERM at the end of a session) ends the sweep."""
     codes: list[int] = []
     for run in runs:
-        code = _run_in_process(run.command())
-        if code == 0 and run.status() != "finished":
-            code = STOPPED
-        codes.append(code)
-        if code == STOPPED:
+        codes.append(_run_in_process(run.command()))
+        if codes[-1] == 0 and run.status() != "finished":  # run_sweep reports it as stopped
             break
     return codes + [STOPPED] * (len(runs) - len(codes))
 
