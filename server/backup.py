@@ -55,15 +55,22 @@ def backup(database_url: str, out: Path) -> Path:
         tmp.replace(out)
         return out
     if backend == "postgresql":
-        if shutil.which("pg_dump") is None:
-            raise BackupError("pg_dump is not installed (Debian: postgresql-client)")
-        result = subprocess.run(["pg_dump", "--format=custom", "--no-owner", f"--file={out}",
-                                 _libpq_url(database_url)], capture_output=True, text=True, check=False)
-        if result.returncode != 0:
+        try:
+            _run_pg_tool("pg_dump", "--format=custom", "--no-owner", f"--file={out}", _libpq_url(database_url))
+        except BackupError:
             out.unlink(missing_ok=True)
-            raise BackupError(f"pg_dump failed: {result.stderr.strip()}")
+            raise
         return out
     raise BackupError(f"backups of {backend} databases are not supported (SQLite and PostgreSQL are)")
+
+
+def _run_pg_tool(tool: str, *args: str) -> None:
+    """Run pg_dump or pg_restore; BackupError with its message when it is missing or fails."""
+    if shutil.which(tool) is None:
+        raise BackupError(f"{tool} is not installed (Debian: postgresql-client)")
+    result = subprocess.run([tool, *args], capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise BackupError(f"{tool} failed: {result.stderr.strip()}")
 
 
 def restore(backup_file: Path, database_url: str) -> None:
@@ -92,11 +99,7 @@ def restore(backup_file: Path, database_url: str) -> None:
             src.close()
         return
     if backend == "postgresql":
-        if shutil.which("pg_restore") is None:
-            raise BackupError("pg_restore is not installed (Debian: postgresql-client)")
-        result = subprocess.run(["pg_restore", "--no-owner", "--exit-on-error", f"--dbname={_libpq_url(database_url)}",
-                                 str(backup_file)], capture_output=True, text=True, check=False)
-        if result.returncode != 0:
-            raise BackupError(f"pg_restore failed: {result.stderr.strip()}")
+        _run_pg_tool("pg_restore", "--no-owner", "--exit-on-error", f"--dbname={_libpq_url(database_url)}",
+                     str(backup_file))
         return
     raise BackupError(f"restores into {backend} databases are not supported (SQLite and PostgreSQL are)")
