@@ -8,15 +8,16 @@ harness. ``--ship`` copies what ran into ``agents/checkpoints/`` (finished check
 resumable state of runs a signal stopped, under ``partial/``). ``--no-ray`` runs the same plan
 serially in this process (no Ray needed), and a run stopped by SIGTERM ends it; ``--only
 'e3t_*'`` (repeatable, shell-style patterns on run names) runs part of the plan, to split a sweep
-across shells or machines. A run whose
-folder is missing but whose stopped state was committed under ``partial/<run name>/`` (what
-``python -m agents ship`` writes for an unfinished run) is resumed from there, so sweeps go on
-across sessions on fresh machines.
+across shells or machines. A run whose folder is missing but that was shipped (``python -m
+agents ship``) counts as finished when ``agents/checkpoints/<run name>.safetensors`` exists, and is
+resumed from ``partial/<run name>/`` when its stopped state was committed there, so sweeps go on
+across sessions on fresh machines without training a shipped agent again.
 
 A config (TOML)::
 
     out = "runs/table2"          # every run gets a folder below this
-    partial = "agents/checkpoints/partial"   # committed state of stopped runs (optional, this default)
+    shipped = "agents/checkpoints"          # shipped runs count as finished (optional, this default)
+    partial = "agents/checkpoints/partial"  # committed state of stopped runs (default: SHIPPED/partial)
     layouts = "all"              # or a list of layout names
     seeds = [0, 1, 2]
     steps = 5e6                  # per trained policy
@@ -75,6 +76,7 @@ class SweepConfig:
     methods: tuple[MethodSpec, ...]
     threads: int = 1
     evaluate: dict[str, Any] | None = None
+    shipped: Path = Path("agents/checkpoints")
     partial: Path = Path("agents/checkpoints/partial")
 
 
@@ -125,7 +127,8 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
             raise SweepConfigError(f"{origin}: missing key {key!r}")
         return data[key]
 
-    unknown = set(data) - {"out", "layouts", "seeds", "steps", "methods", "threads", "evaluate", "partial"}
+    unknown = set(data) - {"out", "layouts", "seeds", "steps", "methods", "threads", "evaluate", "shipped",
+                         "partial"}
     if unknown:
         raise SweepConfigError(f"{origin}: unknown keys {sorted(unknown)}")
     layouts_value = need("layouts")
@@ -154,9 +157,10 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
                                   extra_args=tuple(str(a) for a in spec.get("args", []))))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
+    shipped = Path(data.get("shipped", "agents/checkpoints"))
     return SweepConfig(out=Path(need("out")), layouts=layouts, seeds=tuple(seeds), steps=int(steps),
                        methods=tuple(methods), threads=int(data.get("threads", 1)), evaluate=data.get("evaluate"),
-                       partial=Path(data.get("partial", "agents/checkpoints/partial")))
+                       shipped=shipped, partial=Path(data.get("partial", shipped / "partial")))
 
 
 def expand(config: SweepConfig) -> list[Run]:
@@ -215,14 +219,35 @@ def execute_with_ray(runs: list[Run], config: SweepConfig, *, address: str | Non
         ray.shutdown()
 
 
-def seed_from_partial(runs: list[Run], partial: Path) -> list[str]:
-    """Copy committed stopped-run state into run folders that do not exist yet; returns the names."""
-    seeded = []
+def shipped_state(run: Run, config: SweepConfig) -> str | None:
+    """What was shipped for a run whose folder does not exist yet: 'finished' (a checkpoint at
+    ``SHIPPED/<name>.safetensors``), 'resuming' (stopped state under ``PARTIAL/<name>/``) or None."""
+    if run.folder.exists():
+        return None
+    if (config.shipped / f"{run.name}.safetensors").is_file():
+        return "finished"
+    if (config.partial / run.name / RESUME_FILE).is_file():
+        return "resuming"
+    return None
+
+
+def seed_from_shipped(runs: list[Run], config: SweepConfig) -> dict[str, str]:
+    """Fill run folders that do not exist yet from what was shipped, so a shipped run is finished
+    (its checkpoint and metrics copied in) and a committed stopped one resumes. Returns
+    {name: 'finished' | 'resuming'}."""
+    seeded = {}
     for run in runs:
-        source = partial / run.name
-        if not run.folder.exists() and (source / RESUME_FILE).is_file():
-            shutil.copytree(source, run.folder)
-            seeded.append(run.name)
+        state = shipped_state(run, config)
+        if state == "finished":
+            run.folder.mkdir(parents=True)
+            shutil.copyfile(config.shipped / f"{run.name}.safetensors", run.folder / FINAL_FILE)
+            metrics = config.shipped / "metrics" / f"{run.name}.csv"
+            if metrics.is_file():
+                shutil.copyfile(metrics, run.folder / "metrics.csv")
+        elif state == "resuming":
+            shutil.copytree(config.partial / run.name, run.folder)
+        if state is not None:
+            seeded[run.name] = state
     return seeded
 
 
@@ -255,7 +280,7 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
     """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
     runs; returns a summary."""
     runs = select(expand(config), only)
-    seed_from_partial(runs, config.partial)
+    seed_from_shipped(runs, config)
     todo = [r for r in runs if r.status() != "finished"]
     codes = executor(todo, config) if todo else []
     codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
@@ -298,10 +323,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if not args.dry_run:
-        for name in seed_from_partial(runs, config.partial):
-            print(f"resuming {name} from {config.partial / name}")
+        for name, how in seed_from_shipped(runs, config).items():
+            source = config.shipped / f"{name}.safetensors" if how == "finished" else config.partial / name
+            print(f"{how} {name}: from {source}")
     for r in runs:
-        print(f"{r.status():<9} {r.name:<48} {' '.join(r.command())}")
+        status = {"finished": "shipped", "resuming": "stopped"}.get(shipped_state(r, config) or "", r.status())
+        print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
     if args.dry_run:
         return 0
 

@@ -15,7 +15,7 @@ CONFIG = {
 
 
 def _config(tmp_path: Path, **changes):
-    data = {**CONFIG, "out": str(tmp_path / "sweep"), **changes}
+    data = {**CONFIG, "out": str(tmp_path / "sweep"), "shipped": str(tmp_path / "shipped"), **changes}
     return parse_sweep_config(data)
 
 
@@ -95,6 +95,24 @@ def test_a_stopped_run_committed_under_partial_is_resumed_on_a_fresh_machine(tmp
     run_sweep(config, executor=fake_executor, evaluate=False)
     assert (run.folder / RESUME_FILE).read_bytes() == b"state"
     assert seen == [[*run.argv, "--resume"]]
+
+
+def test_a_shipped_run_counts_as_finished_on_a_fresh_machine(tmp_path):
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1])
+    shipped_run, other = expand(config)
+    (tmp_path / "shipped" / "metrics").mkdir(parents=True)
+    (tmp_path / "shipped" / f"{shipped_run.name}.safetensors").write_bytes(b"weights")
+    (tmp_path / "shipped" / "metrics" / f"{shipped_run.name}.csv").write_text("step\n1\n")
+    seen: list[str] = []
+
+    def fake_executor(todo, cfg):
+        seen.extend(r.name for r in todo)
+        return [0] * len(todo)
+
+    summary = run_sweep(config, executor=fake_executor, evaluate=False)
+    assert seen == [other.name] and summary["skipped"] == 1
+    assert (shipped_run.folder / FINAL_FILE).read_bytes() == b"weights"
+    assert (shipped_run.folder / "metrics.csv").read_text() == "step\n1\n"
 
 
 def test_only_runs_the_runs_whose_names_match(tmp_path):
