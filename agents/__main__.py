@@ -160,6 +160,9 @@ def _configure_bench_train(parser: argparse.ArgumentParser) -> None:
                         help="PPO updates timed per algorithm (after one warm-up)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--algorithms", default="sp,e3t", help="comma-separated: sp, e3t")
+    parser.add_argument("--precision", default="float32",
+                        help="comma-separated conv precisions to time, e.g. float32,bfloat16 (each later one "
+                             "is also given as a ratio to float32)")
     parser.add_argument("--target-steps", type=_parse_number(int), default=5_000_000,
                         help="run length the wall time is projected for")
 
@@ -169,6 +172,7 @@ def _run_bench_train(args: argparse.Namespace) -> int:
 
     bench_train(layout=args.layout, updates=args.updates, threads=args.threads,
                 algorithms=tuple(a.strip() for a in args.algorithms.split(",") if a.strip()),
+                precisions=tuple(p.strip() for p in args.precision.split(",") if p.strip()),
                 target_steps=args.target_steps)
     return 0
 

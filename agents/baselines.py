@@ -30,7 +30,7 @@ from torch import nn
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, load_checkpoint, save_checkpoint
 from agents.e3t import TrainConfig as _E3T_DEFAULTS  # one source of truth for the shared PPO settings
-from agents.networks import NetworkConfig, PolicyNet
+from agents.networks import PRECISIONS, NetworkConfig, PolicyNet
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
 from agents.overcooked.layouts import Layout, load_layout, parse_grid
 from agents.ppo import minibatch_indices, normalize, ppo_policy_loss, ppo_value_loss
@@ -95,6 +95,8 @@ class BaselineConfig:
     """Fully connected width (Table 4)."""
     threads: int = 1
     """torch CPU threads (1, as E3T's: two threads on the shared 2-core machine ran several times slower)."""
+    precision: str = _E3T_DEFAULTS.precision
+    """What the conv trunks compute in: 'float32' or 'bfloat16' (as E3T's ``precision``)."""
     checkpoint_minutes: float = 5.0
     """Minutes between resume checkpoints (one is always written at the end of each stage)."""
 
@@ -220,6 +222,8 @@ def load_plain_net(path: Path, *, layout: str | None = None) -> PolicyNet:
 
 def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | None]:
     """The config to run with and the saved training state (None for a fresh run)."""
+    if config.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {config.precision!r}")
     if not resume:
         if out.exists() and any(out.iterdir()):
             raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")
@@ -230,7 +234,7 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
         raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
     saved_config = type(config)(**json.loads((out / "config.json").read_text()))
     # A resumed run keeps its config; only its length and the machine settings may change.
-    changeable = ("total_steps", "threads", "checkpoint_minutes")
+    changeable = ("total_steps", "threads", "precision", "checkpoint_minutes")
     differs = [f.name for f in dataclasses.fields(config)
                if f.name not in changeable and getattr(saved_config, f.name) != getattr(config, f.name)]
     if differs:

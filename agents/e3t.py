@@ -47,7 +47,15 @@ from torch import nn
 from torch.nn import functional as F
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, save_checkpoint
-from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet, history_valid, window_pairs
+from agents.networks import (
+    PRECISIONS,
+    NetworkConfig,
+    PartnerPredictor,
+    PolicyNet,
+    history_valid,
+    set_precision,
+    window_pairs,
+)
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION, LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, Engine, State
 from agents.overcooked.layouts import Layout, LayoutError, load_layout, parse_grid
@@ -147,6 +155,9 @@ class TrainConfig:
     """Fully connected width (Table 4)."""
     threads: int = 1
     """torch CPU threads (1: on a shared 2-core machine 2 threads ran 5-10x slower, see bench train)."""
+    precision: str = "float32"
+    """What the conv trunks compute in: 'float32' or 'bfloat16' (``agents.networks.set_precision``: only the
+    convolutions; about 1.7-1.9x faster PPO updates on CPUs with AMX). A machine setting, like threads."""
     checkpoint_minutes: float = 5.0
     """Minutes between checkpoints (one is always written at the end)."""
 
@@ -493,7 +504,7 @@ def _open_run(config: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig
         raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
     saved = TrainConfig(**json.loads((out / "config.json").read_text()))
     # A resumed run keeps its config; only its length and the machine settings may change.
-    changeable = ("total_steps", "threads", "checkpoint_minutes")
+    changeable = ("total_steps", "threads", "precision", "checkpoint_minutes")
     differs = [f.name for f in dataclasses.fields(TrainConfig)
                if f.name not in changeable and getattr(saved, f.name) != getattr(config, f.name)]
     if differs:
@@ -511,6 +522,8 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     out = Path(out)
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {config.algorithm!r}; known: {', '.join(ALGORITHMS)}")
+    if config.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {config.precision!r}")
     config, saved = _open_run(config, out, resume)
     torch.set_num_threads(config.threads)
 
@@ -532,6 +545,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     partner_is_ego = config.partner_tau >= 1.0  # self-play: one forward pass serves both seats
     optimizer = torch.optim.Adam(policy_net.parameters(), lr=config.lr, eps=config.adam_eps)
     predictor = PartnerPredictor(net_config) if config.use_predictor else None
+    set_precision([policy_net, partner_net, *([predictor] if predictor is not None else [])], config.precision)
     pred_optimizer = (torch.optim.Adam(predictor.parameters(), lr=config.pred_lr, eps=config.adam_eps)
                       if predictor is not None else None)
 
@@ -975,32 +989,39 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
 
 
 def bench_train(*, layout: str = "cramped_room", updates: int = 2, threads: int = 1,
-                algorithms: Sequence[str] = ("sp", "e3t"), target_steps: int = 5_000_000) -> dict[str, float]:
-    """Whole-loop env steps/s per algorithm (after one warm-up update) and where the time goes."""
+                algorithms: Sequence[str] = ("sp", "e3t"), precisions: Sequence[str] = ("float32",),
+                target_steps: int = 5_000_000) -> dict[str, float]:
+    """Whole-loop env steps/s per algorithm and precision (after one warm-up update) and where the
+    time goes; a precision other than float32 also prints its speed-up over float32 from this run.
+    Keys: 'sp', 'e3t' (float32), 'sp/bfloat16', ..."""
     results: dict[str, float] = {}
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     for algorithm in algorithms:
-        config = TrainConfig(**{**algorithm_defaults(algorithm), "layout": layout, "threads": threads,
-                                "total_steps": 10**9, "checkpoint_minutes": 1e9})
-        with tempfile.TemporaryDirectory() as tmp:
-            res = train(config, out=Path(tmp) / "run", progress=False, max_updates=updates + 1)
-        timed = res.history[1:]
-        seconds = sum(m["time/update"] for m in timed)
-        rate = len(timed) * config.batch_size / seconds
-        results[algorithm] = rate
-        print(f"{algorithm:>4} on {layout}: {rate:,.0f} env steps/s over {len(timed)} updates of "
-              f"{config.batch_size} steps ({threads} threads); 5e6 steps -> "
-              f"{target_steps / rate / 60:.1f} min projected")
-        parts = ("engine", "encode", "forward", "update_forward", "update_backward", "pred_forward", "pred_backward")
-        total = {p: sum(m[f"time/{p}"] for m in timed) for p in parts}
-        other = seconds - sum(total.values())
-        names = {"engine": "engine step", "encode": "encoding", "forward": "rollout forward (act)",
-                 "update_forward": "PPO forward", "update_backward": "PPO backward + Adam",
-                 "pred_forward": "predictor forward", "pred_backward": "predictor backward + Adam"}
-        steps = len(timed) * config.batch_size
-        for p in parts:
-            if total[p] > 0:
-                print(f"      {names[p]:<28} {total[p] / seconds:6.1%}  ({1e6 * total[p] / steps:6.1f} us/step)")
-        print(f"      {'other (GAE, copies, logging)':<28} {other / seconds:6.1%}")
+        for precision in precisions:
+            config = TrainConfig(**{**algorithm_defaults(algorithm), "layout": layout, "threads": threads,
+                                    "precision": precision, "total_steps": 10**9, "checkpoint_minutes": 1e9})
+            with tempfile.TemporaryDirectory() as tmp:
+                res = train(config, out=Path(tmp) / "run", progress=False, max_updates=updates + 1)
+            timed = res.history[1:]
+            seconds = sum(m["time/update"] for m in timed)
+            rate = len(timed) * config.batch_size / seconds
+            key = algorithm if precision == "float32" else f"{algorithm}/{precision}"
+            results[key] = rate
+            versus = f", {rate / results[algorithm]:.2f}x float32" if key != algorithm and algorithm in results else ""
+            print(f"{algorithm:>4} on {layout} ({precision}): {rate:,.0f} env steps/s over {len(timed)} updates of "
+                  f"{config.batch_size} steps ({threads} threads){versus}; 5e6 steps -> "
+                  f"{target_steps / rate / 60:.1f} min projected")
+            parts = ("engine", "encode", "forward", "update_forward", "update_backward", "pred_forward",
+                     "pred_backward")
+            total = {p: sum(m[f"time/{p}"] for m in timed) for p in parts}
+            other = seconds - sum(total.values())
+            names = {"engine": "engine step", "encode": "encoding", "forward": "rollout forward (act)",
+                     "update_forward": "PPO forward", "update_backward": "PPO backward + Adam",
+                     "pred_forward": "predictor forward", "pred_backward": "predictor backward + Adam"}
+            steps = len(timed) * config.batch_size
+            for p in parts:
+                if total[p] > 0:
+                    print(f"      {names[p]:<28} {total[p] / seconds:6.1%}  ({1e6 * total[p] / steps:6.1f} us/step)")
+            print(f"      {'other (GAE, copies, logging)':<28} {other / seconds:6.1%}")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return results

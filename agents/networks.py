@@ -20,6 +20,7 @@ can embed each observation once and gather the k-step windows from a rollout.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
 import torch
@@ -29,6 +30,8 @@ from torch.nn import functional as F
 from agents.overcooked.engine import NUM_ACTIONS
 
 LEAKY_SLOPE = 0.01
+PRECISIONS = ("float32", "bfloat16")
+"""What the conv trunks may compute in (``set_precision``)."""
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,10 @@ class NetworkConfig:
 
 
 class ConvTrunk(nn.Module):
-    """(B, C, H, W) -> (B, channels * (H - 2) * (W - 2)) state embedding."""
+    """(B, C, H, W) -> (B, channels * (H - 2) * (W - 2)) state embedding (float32 out)."""
+
+    bfloat16 = False
+    """Compute the convolutions in bfloat16 (``set_precision``); the weights stay float32."""
 
     def __init__(self, *, in_channels: int, height: int, width: int, channels: int) -> None:
         super().__init__()
@@ -71,10 +77,27 @@ class ConvTrunk(nn.Module):
         # forward + backward + Adam at minibatch 2,000, one thread, both layouts alternated in one process:
         # +18% on cramped_room's 5x4 grid, +38% on asymmetric_advantages' 9x5). Same values, other layout.
         obs = obs.contiguous(memory_format=torch.channels_last)
-        x = F.leaky_relu(self.conv1(obs), LEAKY_SLOPE)
-        x = F.leaky_relu(self.conv2(x), LEAKY_SLOPE)
-        x = F.leaky_relu(self.conv3(x), LEAKY_SLOPE)
-        return x.flatten(1)
+        with torch.autocast(obs.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
+            x = F.leaky_relu(self.conv1(obs), LEAKY_SLOPE)
+            x = F.leaky_relu(self.conv2(x), LEAKY_SLOPE)
+            x = F.leaky_relu(self.conv3(x), LEAKY_SLOPE)
+        return x.flatten(1).float()
+
+
+def set_precision(modules: Iterable[nn.Module], precision: str) -> None:
+    """Make the conv trunks inside ``modules`` compute in ``precision`` (one of PRECISIONS).
+
+    'bfloat16' runs only the convolutions, forward and backward, in bfloat16 (autocast); the weights,
+    the fully connected layers, the logits, losses and Adam stay float32, so PPO's probability ratios
+    keep full precision. Why: the convolutions are most of an update, and on CPUs with AMX or
+    AVX512-BF16 they run about twice as fast (``python -m agents bench train --precision bfloat16``).
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    for module in modules:
+        for sub in module.modules():
+            if isinstance(sub, ConvTrunk):
+                sub.bfloat16 = precision == "bfloat16"
 
 
 def _mlp(in_dim: int, hidden: int, layers: int) -> nn.Sequential:

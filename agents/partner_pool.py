@@ -41,7 +41,7 @@ from agents.baselines import (
     write_plain_checkpoint,
 )
 from agents.e3t import append_csv
-from agents.networks import PolicyNet
+from agents.networks import PolicyNet, set_precision
 from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import Engine, State
 from agents.population import prioritized_probs
@@ -123,6 +123,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, eps=config.adam_eps)
     hypers = initial_hypers(config)
     pool = [p.eval() for p in partners]
+    set_precision([net, *pool], config.precision)
     for p in pool:
         p.requires_grad_(False)
     tracker = PartnerReturns(len(pool), return_window)

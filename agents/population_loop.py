@@ -46,7 +46,7 @@ from agents.baselines import (
     write_plain_checkpoint,
 )
 from agents.e3t import append_csv
-from agents.networks import PolicyNet
+from agents.networks import PolicyNet, set_precision
 from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, Engine, State
 from agents.population import population_entropy_bonus
@@ -184,6 +184,7 @@ def train_population(config: BaselineConfig, *, out: Path, population: int, entr
     generator = seed_everything(config.seed)
     net_config = plain_network_config(config, layout)
     nets = [PolicyNet(net_config) for _ in range(size)]
+    set_precision(nets, config.precision)
     optimizers = [torch.optim.Adam(net.parameters(), lr=config.lr, eps=config.adam_eps) for net in nets]
     pop = Population(nets=nets, optimizers=optimizers, hypers=[initial_hypers(config) for _ in range(size)],
                      recent_returns=[[] for _ in range(size)])

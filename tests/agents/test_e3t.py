@@ -87,6 +87,18 @@ def test_resumed_run_equals_an_uninterrupted_run(tmp_path, algorithm):
             assert (math.isnan(ra[key]) and math.isnan(rb[key])) or ra[key] == pytest.approx(rb[key], rel=1e-5)
 
 
+def test_a_run_may_change_its_precision_on_resume_and_a_bad_one_is_refused_before_the_folder(tmp_path):
+    config = _tiny_config(total_steps=160, precision="bfloat16")
+    train(config, out=tmp_path / "run", progress=False, max_updates=1)
+    resumed = train(dataclasses.replace(config, precision="float32"), out=tmp_path / "run", resume=True,
+                    progress=False)
+    assert resumed.metrics["step"] == 160 and math.isfinite(resumed.metrics["losses/value_loss"])
+    assert read_metrics(tmp_path / "run" / "metrics.csv")[-1]["step"] == 160
+    with pytest.raises(ValueError, match="precision must be one of float32, bfloat16"):
+        train(_tiny_config(precision="half"), out=tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()
+
+
 def test_training_writes_metrics_curves_and_a_loadable_checkpoint(tmp_path):
     import agents
 

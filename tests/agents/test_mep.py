@@ -122,6 +122,20 @@ def test_resumed_mep_run_equals_an_uninterrupted_one(tmp_path):
     assert again.done and again.checkpoint == resumed.checkpoint and not again.histories["ego"]
 
 
+def test_the_precision_reaches_both_stages(tmp_path):
+    import dataclasses
+
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=30, num_envs=4, num_steps=20, total_steps=80,
+                       epochs=2, minibatches=2, threads=1, population=2, seed=1)
+    runs = {p: train(dataclasses.replace(config, precision=p), out=tmp_path / p, progress=False)
+            for p in ("float32", "bfloat16")}
+    assert all(r.done for r in runs.values())
+    for name in ("pool/member0_u00001.safetensors", "final.safetensors"):  # stage 1, stage 2
+        a, b = (load_file(str(tmp_path / p / name)) for p in runs)
+        assert not torch.equal(a["policy.trunk.conv1.weight"], b["policy.trunk.conv1.weight"]), name
+        torch.testing.assert_close(a["policy.trunk.conv1.weight"], b["policy.trunk.conv1.weight"], atol=0.01, rtol=0.0)
+
+
 def test_a_second_mep_run_into_the_same_folder_is_refused(tmp_path, capsys):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "something").write_text("x")

@@ -1,7 +1,8 @@
+import pytest
 import torch
 from torch import nn
 
-from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet, history_valid, window_pairs
+from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet, history_valid, set_precision, window_pairs
 
 CONFIG = NetworkConfig(in_channels=26, height=4, width=5)
 
@@ -68,3 +69,26 @@ def test_gathered_windows_give_the_same_prediction_as_explicit_histories():
             hist_obs[~valid] = 123.0  # whatever a padded slot holds must not matter
             explicit = pred(obs[k + t], hist_obs, hist_act)
             torch.testing.assert_close(explicit, gathered[t], rtol=1e-4, atol=1e-5)
+
+
+def test_a_bfloat16_trunk_computes_its_convolutions_in_bfloat16_and_returns_float32():
+    torch.manual_seed(0)
+    net = PolicyNet(CONFIG)
+    obs, dist = (torch.rand(8, 26, 4, 5) < 0.2).float(), torch.full((8, 6), 1 / 6)
+    exact, _ = net(obs, dist)
+    seen: list[torch.dtype] = []
+    net.trunk.conv2.register_forward_hook(lambda module, inputs, output: seen.append(output.dtype))
+    set_precision([net], "bfloat16")
+    logits, value = net(obs, dist)
+    assert seen == [torch.bfloat16] and logits.dtype == value.dtype == torch.float32
+    assert not torch.equal(logits, exact)  # it really is another computation ...
+    torch.testing.assert_close(logits, exact, atol=0.02, rtol=0.0)  # ... of the same function
+    (logits.sum() + value.sum()).backward()
+    assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in net.parameters())
+    set_precision([net], "float32")
+    assert torch.equal(net(obs, dist)[0], exact)
+
+
+def test_an_unknown_precision_lists_the_known_ones():
+    with pytest.raises(ValueError, match="float32, bfloat16"):
+        set_precision([PolicyNet(CONFIG)], "float16")
