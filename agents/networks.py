@@ -60,7 +60,7 @@ class NetworkConfig:
 class ConvTrunk(nn.Module):
     """(B, C, H, W) -> (B, channels * (H - 2) * (W - 2)) state embedding (float32 out)."""
 
-    bfloat16 = False
+    in_bfloat16 = False
     """Compute the convolutions in bfloat16 (``set_precision``); the weights stay float32."""
 
     def __init__(self, *, in_channels: int, height: int, width: int, channels: int) -> None:
@@ -77,7 +77,7 @@ class ConvTrunk(nn.Module):
         # forward + backward + Adam at minibatch 2,000, one thread, both layouts alternated in one process:
         # +18% on cramped_room's 5x4 grid, +38% on asymmetric_advantages' 9x5). Same values, other layout.
         obs = obs.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(obs.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
+        with torch.autocast(obs.device.type, dtype=torch.bfloat16, enabled=self.in_bfloat16):
             x = F.leaky_relu(self.conv1(obs), LEAKY_SLOPE)
             x = F.leaky_relu(self.conv2(x), LEAKY_SLOPE)
             x = F.leaky_relu(self.conv3(x), LEAKY_SLOPE)
@@ -97,7 +97,7 @@ def set_precision(modules: Iterable[nn.Module], precision: str) -> None:
     for module in modules:
         for sub in module.modules():
             if isinstance(sub, ConvTrunk):
-                sub.bfloat16 = precision == "bfloat16"
+                sub.in_bfloat16 = precision == "bfloat16"
 
 
 def _mlp(in_dim: int, hidden: int, layers: int) -> nn.Sequential:
