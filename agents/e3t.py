@@ -603,7 +603,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
 
     # The metrics of the last update logged (a resumed run that is already complete has no new ones).
     metrics: dict[str, float] = read_metrics(metrics_path)[-1] if saved is not None and metrics_path.exists() else {}
-    stop = _StopRequest()  # SIGTERM / Ctrl-C: finish the current update, save, and return (resumable)
+    stop = StopRequest()  # SIGTERM / Ctrl-C: finish the current update, save, and return (resumable)
     while (update < config.num_updates and (max_updates is None or updates_this_call < max_updates)
            and not stop.requested):
         t_update = time.perf_counter()
@@ -806,7 +806,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     return TrainResult(checkpoint=checkpoint, metrics=metrics, history=history)
 
 
-class _StopRequest:
+class StopRequest:
     """Turns SIGTERM and SIGINT into a flag the training loop checks between updates."""
 
     def __init__(self) -> None:

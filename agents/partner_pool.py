@@ -40,7 +40,7 @@ from agents.baselines import (
     save_resume,
     write_plain_checkpoint,
 )
-from agents.e3t import append_csv
+from agents.e3t import StopRequest, append_csv
 from agents.networks import PolicyNet, set_precision
 from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import Engine, State
@@ -167,7 +167,9 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
 
     metrics: dict[str, float] = {}
     updates_this_call = 0
-    while update < config.num_updates and (max_updates is None or updates_this_call < max_updates):
+    stop = StopRequest()  # SIGTERM / Ctrl-C: finish the current update, save, and return (resumable)
+    while (update < config.num_updates and (max_updates is None or updates_this_call < max_updates)
+           and not stop.requested):
         t_update = time.perf_counter()
         timing = dict.fromkeys(TIMING_PARTS, 0.0)
         shaping = linear_schedule(update * config.batch_size, start=1.0, end=0.0, horizon=config.shaping_horizon)
@@ -260,6 +262,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
                                    metrics=metrics)
             last_save = now
 
+    stop.restore()
     if bar is not None:
         bar.close()
     done = update >= config.num_updates

@@ -22,6 +22,7 @@ A config (TOML)::
     seeds = [0, 1, 2]
     steps = 5e6                  # per trained policy
     threads = 1                  # torch threads per run (= CPUs a Ray task asks for)
+    precision = "float32"        # or "bfloat16": conv trunks in bfloat16 (a machine setting, see train --help)
 
     [[methods]]
     name = "e3t"                 # a `python -m agents train NAME` command
@@ -49,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.networks import PRECISIONS
 from agents.overcooked.layouts import PAPER_LAYOUTS, available_layouts
 
 FINAL_FILE = "final.safetensors"
@@ -75,6 +77,7 @@ class SweepConfig:
     steps: int
     methods: tuple[MethodSpec, ...]
     threads: int = 1
+    precision: str = "float32"
     evaluate: dict[str, Any] | None = None
     shipped: Path = Path("agents/checkpoints")
     partial: Path = Path("agents/checkpoints/partial")
@@ -127,8 +130,8 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
             raise SweepConfigError(f"{origin}: missing key {key!r}")
         return data[key]
 
-    unknown = set(data) - {"out", "layouts", "seeds", "steps", "methods", "threads", "evaluate", "shipped",
-                         "partial"}
+    unknown = set(data) - {"out", "layouts", "seeds", "steps", "methods", "threads", "precision", "evaluate",
+                         "shipped", "partial"}
     if unknown:
         raise SweepConfigError(f"{origin}: unknown keys {sorted(unknown)}")
     layouts_value = need("layouts")
@@ -157,9 +160,13 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
                                   extra_args=tuple(str(a) for a in spec.get("args", []))))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
+    precision = str(data.get("precision", "float32"))
+    if precision not in PRECISIONS:
+        raise SweepConfigError(f"{origin}: precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     shipped = Path(data.get("shipped", "agents/checkpoints"))
     return SweepConfig(out=Path(need("out")), layouts=layouts, seeds=tuple(seeds), steps=int(steps),
-                       methods=tuple(methods), threads=int(data.get("threads", 1)), evaluate=data.get("evaluate"),
+                       methods=tuple(methods), threads=int(data.get("threads", 1)), precision=precision,
+                       evaluate=data.get("evaluate"),
                        shipped=shipped, partial=Path(data.get("partial", shipped / "partial")))
 
 
@@ -173,6 +180,8 @@ def expand(config: SweepConfig) -> list[Run]:
                 for seed in config.seeds:
                     argv = ["train", method.name, "--layout", layout, "--seed", str(seed),
                             "--steps", str(config.steps), "--threads", str(config.threads)]
+                    if config.precision != "float32":
+                        argv += ["--precision", config.precision]
                     if eps is not None:
                         argv += ["--eps", f"{eps:g}"]
                     argv += list(method.extra_args)

@@ -136,6 +136,26 @@ def test_the_precision_reaches_both_stages(tmp_path):
         torch.testing.assert_close(a["policy.trunk.conv1.weight"], b["policy.trunk.conv1.weight"], atol=0.01, rtol=0.0)
 
 
+def test_sigterm_in_stage_one_saves_the_update_it_finished_and_does_not_start_stage_two(tmp_path):
+    import os
+    import signal
+    import threading
+
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=30, num_envs=4, num_steps=20,
+                       total_steps=80 * 200, epochs=2, minibatches=2, threads=1, population=2, seed=1)
+    timer = threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGTERM))
+    timer.start()
+    stopped = train(config, out=tmp_path / "run", progress=False)
+    timer.join()
+    saved = torch.load(tmp_path / "run" / "resume.pt", weights_only=True)
+    logged = read_metrics(tmp_path / "run" / "population_metrics.csv")
+    assert not stopped.done and not stopped.histories["ego"] and saved["stage"] == "population"
+    assert 0 < saved["update"] == len(logged) < 200  # the last finished update is saved, none is lost
+    resumed = train(config, out=tmp_path / "run", resume=True, progress=False, max_updates=1)
+    assert len(resumed.histories["population"]) == 1
+    assert len(read_metrics(tmp_path / "run" / "population_metrics.csv")) == len(logged) + 1
+
+
 def test_a_second_mep_run_into_the_same_folder_is_refused(tmp_path, capsys):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "something").write_text("x")

@@ -31,7 +31,9 @@ def test_a_sweep_expands_to_layouts_times_seeds_times_methods_times_eps(tmp_path
     first = runs[0]
     assert first.argv[:2] == ("train", "e3t") and "--eps" in first.argv and "0.3" in first.argv
     assert first.argv[-2:] == ("--out", str(tmp_path / "sweep" / first.name))
-    assert "--eps" not in runs[-1].argv
+    assert "--eps" not in runs[-1].argv and "--precision" not in first.argv
+    bf16 = expand(_config(tmp_path, precision="bfloat16"))[0]
+    assert bf16.argv[bf16.argv.index("--precision") + 1] == "bfloat16"
 
 
 def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
@@ -72,6 +74,7 @@ def test_a_failed_run_is_reported_by_name(tmp_path):
         ({"steps": -1}, "steps must be a positive"),
         ({"methods": []}, "at least one method"),
         ({"colour": "red"}, "unknown keys"),
+        ({"precision": "fp16"}, "precision must be one of float32, bfloat16"),
     ],
 )
 def test_a_bad_sweep_config_says_which_key_is_wrong(tmp_path, changes, message):
