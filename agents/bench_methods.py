@@ -54,7 +54,8 @@ def _timed(call: Callable[[], Any]) -> tuple[Any, float]:
 
 def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: int = 1, num_envs: int = 30,
                   num_steps: int = 400, epochs: int = 8, minibatches: int = 6, population: int = 5,
-                  budget: float = 5e6, methods: Sequence[str] = METHODS) -> list[StageRate]:
+                  budget: float = 5e6, methods: Sequence[str] = METHODS,
+                  precision: str = "float32") -> list[StageRate]:
     """Time ``updates`` updates (after one warm-up update) of each stage of each method and print the table.
 
     Each stage runs one update, stops, and is resumed for the timed updates, so the warm-up (first
@@ -68,7 +69,7 @@ def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: in
     if unknown:
         raise ValueError(f"unknown methods {sorted(unknown)}; known: {', '.join(METHODS)}")
     common: dict[str, Any] = dict(layout=layout, threads=threads, num_envs=num_envs, num_steps=num_steps, epochs=epochs,
-                  minibatches=minibatches, checkpoint_minutes=1e9)
+                  minibatches=minibatches, precision=precision, checkpoint_minutes=1e9)
     batch = num_envs * num_steps
     steps = (updates + 1) * batch  # per policy: one warm-up update, then the timed ones
     rates: list[StageRate] = []
@@ -107,7 +108,8 @@ def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: in
                 pbt.train(pcfg, out=out, progress=False, max_updates=1)
                 run, share = _timed(partial(pbt.train, pcfg, out=out, resume=True, progress=False))
                 add("pbt", "population + replace-worst", population, run.histories["population"], share)
-    print_table(rates, layout=layout, budget=budget, threads=threads, batch=batch, population=population)
+    print_table(rates, layout=layout, budget=budget, threads=threads, batch=batch, population=population,
+                precision=precision)
     return rates
 
 
@@ -119,8 +121,9 @@ def method_hours(rates: Sequence[StageRate], budget: float, *, cpu: bool = False
 
 
 def print_table(rates: Sequence[StageRate], *, layout: str, budget: float, threads: int, batch: int,
-                population: int) -> None:
-    print(f"\nTraining throughput on {layout} ({threads} torch thread(s), batch {batch} steps per policy per update, "
+                population: int, precision: str = "float32") -> None:
+    print(f"\nTraining throughput on {layout} ({threads} torch thread(s), {precision} convolutions, "
+          f"batch {batch} steps per policy per update, "
           f"population {population}; hours for {budget:.3g} env steps per trained policy):")
     print(f"  {'method':<6} {'stage':<32} {'steps/s':>9} {'steps/CPU s':>12} {'policies':>9} {'hours':>7} "
           f"{'CPU hours':>10}")
@@ -147,6 +150,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--population", type=int, default=5, help="MEP / FCP / PBT population size")
     parser.add_argument("--budget", type=float, default=5e6, help="env steps per trained policy for the projection")
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated: {', '.join(METHODS)}")
+    parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16"),
+                        help="what the conv trunks compute in (all methods)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rates and projections to this file")
 
 
@@ -154,11 +159,11 @@ def run(args: argparse.Namespace) -> int:
     rates = bench_methods(layout=args.layout, updates=args.updates, threads=args.threads, num_envs=args.num_envs,
                   num_steps=args.num_steps, epochs=args.epochs, minibatches=args.minibatches,
                   population=args.population, budget=args.budget,
-                  methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()))
+                  methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()), precision=args.precision)
     if args.json is not None:
         wall, cpu = method_hours(rates, args.budget), method_hours(rates, args.budget, cpu=True)
         settings = {k: getattr(args, k) for k in ("layout", "updates", "threads", "num_envs", "num_steps", "epochs",
-                                                  "minibatches", "population", "budget")}
+                                                  "minibatches", "population", "budget", "precision")}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "settings": settings, "stages": [asdict(r) for r in rates], "hours": wall, "cpu_hours": cpu,

@@ -91,6 +91,7 @@ def training_cost_markdown(bench: dict) -> str:
     settings = bench["settings"]
     lines = [f"## Training cost on this machine (`python -m agents bench methods`, {settings['layout']}, "
              f"{settings['budget']:.3g} env steps per trained policy, {settings['threads']} torch thread(s), "
+             f"{settings.get('precision', 'float32')} convolutions, "
              f"population {settings['population']})", "", "| method | wall hours | CPU hours |", "|---|---|---|"]
     lines += [f"| {m} | {bench['hours'][m]:.2f} | {bench['cpu_hours'][m]:.2f} |" for m in bench["hours"]]
     ratio = bench.get("e3t_over_mep")
