@@ -70,7 +70,11 @@ class MatrixConfig:
     """MEP stage 1: weight lambda of the population-entropy bonus."""
     mep_alphas: tuple[float, ...] = (3.0, 0.0)
     """MEP stage 2: exponents of the rank-based prioritised sampling, one MEP ego per value (3 is MEP's;
-    0 samples the pool uniformly)."""
+    0 samples the pool uniformly). With exact returns, alpha > 0 makes stage 2 a max-min game: the
+    weighted partner mixture turns to the members that put the least mass where the ego plays, so
+    the ego stays mixed (most likely action near 0.15 after 1,000 steps, cross-play about 0.03, at
+    alpha 1 and 3 alike) instead of settling on the top-left block; averaging each partner's return
+    over the last 20 or 100 steps before ranking did not change that (0.034, 0.067 over 5 seeds)."""
     mep_checkpoints: int = 4
     """MEP stage 2: earlier checkpoints of each member added to the pool (evenly spaced in stage 1)."""
     tol: float = 1e-3
