@@ -192,7 +192,9 @@ def expand(config: SweepConfig) -> list[Run]:
     return list(runs.values())
 
 
-Executor = Callable[[list[Run], SweepConfig], list[int]]
+RunEnded = Callable[[Run], None]
+"""Called with each run as soon as it ends (finished, stopped or failed)."""
+Executor = Callable[[list[Run], SweepConfig, RunEnded], list[int]]
 
 
 def _run_in_process(argv: Sequence[str]) -> int:
@@ -204,18 +206,22 @@ def _run_in_process(argv: Sequence[str]) -> int:
 STOPPED = -1  # the code of a run a signal stopped (its state saved) and of the runs not started after it
 
 
-def execute_serially(runs: list[Run], config: SweepConfig) -> list[int]:
-    """One run after another; a run that a signal stopped (SIGTERM at the end of a session) ends the sweep."""
+def execute_serially(runs: list[Run], config: SweepConfig, on_done: RunEnded) -> list[int]:
+    """One run after another, each handed to ``on_done`` when it ends; a run that a signal stopped
+    (SIGTERM at the end of a session) ends the sweep."""
     codes: list[int] = []
     for run in runs:
         codes.append(_run_in_process(run.command()))
+        on_done(run)
         if codes[-1] == 0 and run.status() != "finished":  # run_sweep reports it as stopped
             break
     return codes + [STOPPED] * (len(runs) - len(codes))
 
 
-def execute_with_ray(runs: list[Run], config: SweepConfig, *, address: str | None = None) -> list[int]:
-    """One Ray task per run, each asking for ``threads`` CPUs; a local instance unless ``address``."""
+def execute_with_ray(runs: list[Run], config: SweepConfig, on_done: RunEnded, *,
+                     address: str | None = None) -> list[int]:
+    """One Ray task per run, each asking for ``threads`` CPUs, each handed to ``on_done`` as it ends;
+    a local instance unless ``address``."""
     try:
         import ray
     except ImportError as exc:
@@ -223,7 +229,15 @@ def execute_with_ray(runs: list[Run], config: SweepConfig, *, address: str | Non
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=True)
     task = ray.remote(num_cpus=config.threads, max_retries=0)(_run_in_process)
     try:
-        return [int(code) for code in ray.get([task.remote(run.command()) for run in runs])]
+        running = {task.remote(run.command()): run for run in runs}
+        codes: dict[str, int] = {}
+        pending = list(running)
+        while pending:
+            ended, pending = ray.wait(pending, num_returns=1)
+            for ref in ended:
+                codes[running[ref].name] = int(ray.get(ref))
+                on_done(running[ref])
+        return [codes[run.name] for run in runs]
     finally:
         ray.shutdown()
 
@@ -271,19 +285,6 @@ def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
     return chosen
 
 
-def ship_runs(runs: Sequence[Run], directory: Path) -> list[str]:
-    """Ship every run that has something to ship (``agents.e3t.ship_run``): finished runs' checkpoints,
-    stopped runs' resumable state under ``partial/``; returns the names."""
-    from agents.e3t import ship_run
-
-    shipped = []
-    for run in runs:
-        if run.status() != "new":
-            ship_run(run.folder, name=run.name, directory=directory)
-            shipped.append(run.name)
-    return shipped
-
-
 def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True, only: Sequence[str] = (),
               ship_to: Path | None = None) -> dict[str, Any]:
     """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
@@ -291,7 +292,16 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
     runs = select(expand(config), only)
     seed_from_shipped(runs, config)
     todo = [r for r in runs if r.status() != "finished"]
-    codes = executor(todo, config) if todo else []
+    shipped: list[str] = []
+
+    def ship(run: Run) -> None:  # as each run ends, so a later crash cannot lose a finished run
+        from agents.e3t import ship_run
+
+        if ship_to is not None and run.status() != "new":
+            ship_run(run.folder, name=run.name, directory=ship_to)
+            shipped.append(run.name)
+
+    codes = executor(todo, config, ship) if todo else []
     codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
     failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED)]
     stopped = [r.name for r, code in zip(todo, codes, strict=True) if code == STOPPED]
@@ -299,7 +309,7 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
     summary: dict[str, Any] = {"runs": len(runs), "skipped": len(runs) - len(todo), "ran": len(todo),
                                "failed": failed, "stopped": stopped, "finished": [r.name for r in finished]}
     if ship_to is not None:
-        summary["shipped"] = ship_runs(todo, ship_to)
+        summary["shipped"] = shipped
     if evaluate and config.evaluate and finished and not failed and not stopped:
         eval_cfg = config.evaluate
         argv = ["evaluate", "--agents", *[str(r.folder / FINAL_FILE) for r in finished],
@@ -341,8 +351,8 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         return 0
 
-    def ray_executor(todo: list[Run], cfg: SweepConfig) -> list[int]:
-        return execute_with_ray(todo, cfg, address=args.address)
+    def ray_executor(todo: list[Run], cfg: SweepConfig, on_done: RunEnded) -> list[int]:
+        return execute_with_ray(todo, cfg, on_done, address=args.address)
 
     executor: Executor = execute_serially if args.no_ray else ray_executor
     from agents.e3t import SHIPPED_DIR

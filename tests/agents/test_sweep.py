@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -45,7 +46,7 @@ def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
     (stopped.folder / RESUME_FILE).write_bytes(b"x")
     seen: list[list[str]] = []
 
-    def fake_executor(todo, cfg):
+    def fake_executor(todo, cfg, on_done):
         for run in todo:
             seen.append(run.command())
             run.folder.mkdir(parents=True, exist_ok=True)
@@ -62,7 +63,7 @@ def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
 
 def test_a_failed_run_is_reported_by_name(tmp_path):
     config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0])
-    summary = run_sweep(config, executor=lambda todo, cfg: [3] * len(todo), evaluate=False)
+    summary = run_sweep(config, executor=lambda todo, cfg, on_done: [3] * len(todo), evaluate=False)
     assert summary["failed"] == ["sp_cramped_room_s0"]
 
 
@@ -91,7 +92,7 @@ def test_a_stopped_run_committed_under_partial_is_resumed_on_a_fresh_machine(tmp
     (committed / RESUME_FILE).write_bytes(b"state")
     seen: list[list[str]] = []
 
-    def fake_executor(todo, cfg):
+    def fake_executor(todo, cfg, on_done):
         seen.extend(r.command() for r in todo)
         return [0] * len(todo)
 
@@ -108,7 +109,7 @@ def test_a_shipped_run_counts_as_finished_on_a_fresh_machine(tmp_path):
     (tmp_path / "shipped" / "metrics" / f"{shipped_run.name}.csv").write_text("step\n1\n")
     seen: list[str] = []
 
-    def fake_executor(todo, cfg):
+    def fake_executor(todo, cfg, on_done):
         seen.extend(r.name for r in todo)
         return [0] * len(todo)
 
@@ -122,7 +123,7 @@ def test_only_runs_the_runs_whose_names_match(tmp_path):
     config = _config(tmp_path)
     seen: list[str] = []
 
-    def fake_executor(todo, cfg):
+    def fake_executor(todo, cfg, on_done):
         seen.extend(r.name for r in todo)
         return [0] * len(todo)
 
@@ -162,3 +163,37 @@ def test_a_run_stopped_by_a_signal_ends_a_serial_sweep_and_ships_its_state(tmp_p
     assert started == ["sp_cramped_room_s0"]  # the next runs were not started into a dying session
     assert summary["stopped"] == ["sp_cramped_room_s0", "sp_cramped_room_s1", "sp_cramped_room_s2"]
     assert summary["failed"] == [] and shipped == summary["shipped"] == ["sp_cramped_room_s0"]
+
+
+def test_a_serial_sweep_ships_each_finished_run_before_starting_the_next(tmp_path, monkeypatch):
+    import agents.sweep as sweep
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1])
+    shipped: list[str] = []
+    shipped_when_started: list[list[str]] = []
+
+    def fake_train(argv):
+        shipped_when_started.append(list(shipped))
+        folder = Path(argv[argv.index("--out") + 1])
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / FINAL_FILE).write_bytes(b"done")
+        return 0
+
+    monkeypatch.setattr(sweep, "_run_in_process", fake_train)
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
+    assert shipped_when_started == [[], ["sp_cramped_room_s0"]]
+    assert summary["shipped"] == shipped == ["sp_cramped_room_s0", "sp_cramped_room_s1"]
+
+
+def test_the_ray_executor_runs_each_run_as_a_task_and_reports_each_as_it_ends(tmp_path):
+    pytest.importorskip("ray")
+    from agents.sweep import execute_with_ray
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1])
+    runs = expand(config)
+    runs[1] = dataclasses.replace(runs[1], argv=("no-such-command",))  # exits 2: a failed run
+    ended: list[str] = []
+    codes = execute_with_ray([dataclasses.replace(runs[0], argv=("--help",)), runs[1]], config,
+                             lambda run: ended.append(run.name))
+    assert codes == [0, 2] and sorted(ended) == [r.name for r in runs]
