@@ -87,3 +87,4 @@ def test_the_demo_protocol_runs_with_the_shipped_checkpoints():
     table = resolve_agents(load_protocol(shipped_protocols()["demo"]), registry, agent_map={})
     assert table.missing == ()
     assert table.get("e3t_cramped_room_eps0.5_s0", "cramped_room") == "e3t_cramped_room_eps0.5_s0"
+    assert table.get("mep_cramped_room_s0", "cramped_room") == "mep_cramped_room_s0"
