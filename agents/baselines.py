@@ -30,7 +30,7 @@ from torch import nn
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, load_checkpoint, save_checkpoint
 from agents.e3t import TrainConfig as _E3T_DEFAULTS  # one source of truth for the shared PPO settings
-from agents.networks import PRECISIONS, NetworkConfig, PolicyNet
+from agents.networks import NetworkConfig, PolicyNet, check_precision
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
 from agents.overcooked.layouts import Layout, load_layout, parse_grid
 from agents.ppo import minibatch_indices, normalize, ppo_policy_loss, ppo_value_loss
@@ -222,8 +222,7 @@ def load_plain_net(path: Path, *, layout: str | None = None) -> PolicyNet:
 
 def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | None]:
     """The config to run with and the saved training state (None for a fresh run)."""
-    if config.precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {config.precision!r}")
+    check_precision(config.precision)
     if not resume:
         if out.exists() and any(out.iterdir()):
             raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")

@@ -48,10 +48,10 @@ from torch.nn import functional as F
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, save_checkpoint
 from agents.networks import (
-    PRECISIONS,
     NetworkConfig,
     PartnerPredictor,
     PolicyNet,
+    check_precision,
     history_valid,
     set_precision,
     window_pairs,
@@ -522,8 +522,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     out = Path(out)
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {config.algorithm!r}; known: {', '.join(ALGORITHMS)}")
-    if config.precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {config.precision!r}")
+    check_precision(config.precision)
     config, saved = _open_run(config, out, resume)
     torch.set_num_threads(config.threads)
 

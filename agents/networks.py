@@ -84,6 +84,12 @@ class ConvTrunk(nn.Module):
         return x.flatten(1).float()
 
 
+def check_precision(precision: str) -> None:
+    """Refuse a precision that is not one of PRECISIONS, naming them."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
 def set_precision(modules: Iterable[nn.Module], precision: str) -> None:
     """Make the conv trunks inside ``modules`` compute in ``precision`` (one of PRECISIONS).
 
@@ -92,8 +98,7 @@ def set_precision(modules: Iterable[nn.Module], precision: str) -> None:
     keep full precision. Why: the convolutions are most of an update, and on CPUs with AMX or
     AVX512-BF16 they run about twice as fast (``python -m agents bench train --precision bfloat16``).
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     for module in modules:
         for sub in module.modules():
             if isinstance(sub, ConvTrunk):

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.networks import PRECISIONS
+from agents.networks import check_precision
 from agents.overcooked.layouts import PAPER_LAYOUTS, available_layouts
 
 FINAL_FILE = "final.safetensors"
@@ -161,8 +161,10 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
     precision = str(data.get("precision", "float32"))
-    if precision not in PRECISIONS:
-        raise SweepConfigError(f"{origin}: precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    try:
+        check_precision(precision)
+    except ValueError as exc:
+        raise SweepConfigError(f"{origin}: {exc}") from exc
     shipped = Path(data.get("shipped", "agents/checkpoints"))
     return SweepConfig(out=Path(need("out")), layouts=layouts, seeds=tuple(seeds), steps=int(steps),
                        methods=tuple(methods), threads=int(data.get("threads", 1)), precision=precision,
