@@ -4,9 +4,12 @@
 --seats both`` writes to ``--out``:
 
 - ``games.csv``: one tidy row per game (agent, partner, layout, seat, seed, episode, sparse_return,
-  plus the methods, the agent's training hours and its partner-prediction accuracy where it has one);
+  plus the methods, the agent's training hours, its partner-prediction accuracy where it has one,
+  and each role's sub-task counts, LABOUR_COLUMNS);
 - ``summary.csv`` and ``summary.md``: the Table 2 style summary, per method and partner method, the
   mean and standard error over seeds per layout and over the 5-layout average, with training hours;
+- ``labour.md``: who did what, per layout and seat (ingredients potted, dishes and soups picked up,
+  soups delivered by the agent and by its partner), to see which side of a pair holds it back;
 - ``bars.png`` (Figure 4(a)), ``crossplay.png`` (Figure 3(b)) and ``prediction.png`` (Figure 6),
   where the evaluated pairs allow them.
 
@@ -49,8 +52,11 @@ AGENT_ROLE, PARTNER_ROLE = 0, 1
 # Keys of CheckpointHeader.metrics read as training wall time, in this order (hours, then seconds).
 HOURS_KEYS = ("train_hours", "training_hours", "wall_hours", "hours")
 SECONDS_KEYS = ("train_seconds", "training_seconds", "wall_s", "wall_seconds", "wall_time_s", "wall_time")
+# Who did which sub-task, per game and role: the engine's shaped-reward events plus deliveries.
+LABOUR_TASKS = ("ingredients_potted", "dishes_picked", "soups_picked", "soups_delivered")  # EVENT_NAMES order + 1
+LABOUR_COLUMNS = [f"{role}_{task}" for role in ("agent", "partner") for task in LABOUR_TASKS]
 GAME_COLUMNS = ["agent", "agent_method", "partner", "partner_method", "layout", "seat", "seed", "episode",
-                "sparse_return", "partner_pred_accuracy", "agent_train_hours", "agent_steps"]
+                "sparse_return", "partner_pred_accuracy", "agent_train_hours", "agent_steps", *LABOUR_COLUMNS]
 
 
 @dataclass(frozen=True)
@@ -214,13 +220,16 @@ def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HOR
             counts = result.prediction_counts[:, task.seat]
             hits = result.prediction_hits[:, task.seat]
             accuracy = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
+        # (episodes, 2 roles, tasks): the agent's seat first, then the partner's
+        labour = np.concatenate([result.events, result.deliveries[:, :, None]], axis=2)[:, [task.seat, 1 - task.seat]]
         for episode in range(episodes):
             rows.append({"agent": task.agent.name, "agent_method": task.agent.method, "partner": task.partner.name,
                          "partner_method": task.partner.method, "layout": task.layout, "seat": task.seat,
                          "seed": task.seed, "episode": episode,
                          "sparse_return": float(result.sparse_return[episode]),
                          "partner_pred_accuracy": float(accuracy[episode]),
-                         "agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps})
+                         "agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps,
+                         **dict(zip(LABOUR_COLUMNS, labour[episode].ravel().tolist(), strict=True))})
     seconds = time.perf_counter() - start
     return Evaluation(pd.DataFrame(rows, columns=GAME_COLUMNS), seconds)
 
@@ -283,6 +292,29 @@ def method_hours(games: pd.DataFrame, *, reference_layout: str = "cramped_room")
         ref = group[group["layout"] == reference_layout]
         hours[str(method)] = float((ref if len(ref) else group)["agent_train_hours"].mean())
     return hours
+
+
+def labour_markdown(games: pd.DataFrame) -> str:
+    """Who did what: mean sub-task counts per game for the agent and its partner, per layout and seat.
+
+    Tells apart the ways a pair can fail, e.g. on forced_coordination whether the agent's side
+    supplies too few onions or the partner's side does not cook what it is given. Empty when
+    ``games`` predates the labour columns.
+    """
+    if not set(LABOUR_COLUMNS) <= set(games.columns):
+        return ""
+    keys = ["agent_method", "partner_method", "layout", "seat"]
+    table = games.groupby(keys, sort=True)[["sparse_return", *LABOUR_COLUMNS]].mean().reset_index()
+    short = {"ingredients_potted": "potted", "dishes_picked": "dishes", "soups_picked": "soups",
+             "soups_delivered": "delivered"}
+    header = ["method", "partner", "layout", "seat", "return",
+              *[f"{role} {short[task]}" for role in ("agent", "partner") for task in LABOUR_TASKS]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in table.itertuples(index=False):
+        values = [f"{getattr(row, column):.2f}" for column in LABOUR_COLUMNS]
+        lines.append(f"| {row.agent_method} | {row.partner_method} | {row.layout} | {row.seat} | "
+                     f"{row.sparse_return:.1f} | " + " | ".join(values) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _fmt(mean: float, se: float, digits: int = 1) -> str:
@@ -415,6 +447,12 @@ def run(args: argparse.Namespace) -> int:
         text += table2_markdown(prediction, {}, layouts=layouts, digits=3)
     (out / "summary.md").write_text(text)
     print(text)
+    labour = labour_markdown(games)
+    if labour:
+        labour = ("# Who did what\n\nMean per game of each role's ingredients potted, useful dish pickups, soup "
+                  "pickups and soups delivered; seat is the agent's seat.\n\n" + labour)
+        (out / "labour.md").write_text(labour)
+        print(labour)
     if not math.isnan(seconds):
         print(f"{len(games)} games in {seconds:.1f} s: {len(games) / seconds:.1f} games/s "
               f"({len(games) * args.horizon / seconds:,.0f} steps/s)")

@@ -153,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
             summary = (out / "h_proxy" / "summary.md").read_text()
             bench = json.loads(args.bench_json.read_text()) if args.bench_json.is_file() else None
             (out / "table2.md").write_text(table2_with_paper(summary, bench))
-            index.drawn += [("Table 2", "table2.md"), ("Figure 4(a)", "h_proxy/bars.png")]
+            index.drawn += [("Table 2", "table2.md"), ("Figure 4(a)", "h_proxy/bars.png"),
+                            ("who did what with H_proxy (not in the paper)", "h_proxy/labour.md")]
             if (out / "h_proxy" / "prediction.png").is_file():
                 index.drawn.append(("Figure 6", "h_proxy/prediction.png"))
         else:

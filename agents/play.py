@@ -31,7 +31,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from agents.overcooked.engine import NUM_ACTIONS, STAY, Engine, State
+from agents.overcooked.engine import NUM_ACTIONS, NUM_EVENTS, STAY, Engine, State
 from agents.overcooked.layouts import Layout
 from agents.policy import Policy, PolicySession, ScriptedPolicy
 
@@ -118,6 +118,8 @@ class GamesResult:
     sparse_return: np.ndarray  # (B,) float: team delivery reward per game
     prediction_hits: np.ndarray | None  # (B, 2) int: correct argmax partner predictions per seat, or None
     prediction_counts: np.ndarray | None  # (B, 2) int: steps with a prediction per seat
+    events: np.ndarray  # (B, 2, NUM_EVENTS) int: shaped-reward events per seat (EVENT_NAMES order)
+    deliveries: np.ndarray  # (B, 2) int: soups delivered per seat
 
 
 def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], batch_size: int) -> GamesResult:
@@ -129,6 +131,8 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
     returns = np.zeros(batch_size, dtype=np.float64)
     hits = np.zeros((batch_size, 2), dtype=np.int64)
     counts = np.zeros((batch_size, 2), dtype=np.int64)
+    events = np.zeros((batch_size, 2, NUM_EVENTS), dtype=np.int64)
+    deliveries = np.zeros((batch_size, 2), dtype=np.int64)
     for _ in range(engine.horizon):
         actions = np.empty((batch_size, 2), dtype=np.int64)
         predictions: list[np.ndarray | None] = []
@@ -142,7 +146,9 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
                 counts[:, seat] += 1
         result = engine.step(state, actions)
         returns += result.sparse_reward.sum(axis=1)
+        events += result.events
+        deliveries += result.sparse_reward > 0  # at most one delivery per player and step
         state = result.state
         last = actions
     predicted = bool(counts.any())
-    return GamesResult(returns, hits if predicted else None, counts if predicted else None)
+    return GamesResult(returns, hits if predicted else None, counts if predicted else None, events, deliveries)

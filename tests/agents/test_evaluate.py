@@ -9,9 +9,11 @@ import pandas as pd
 import pytest
 
 from agents.evaluate import (
+    LABOUR_TASKS,
     Contestant,
     crossplay_matrix,
     evaluate,
+    labour_markdown,
     mean_and_se,
     parse_layouts,
     plan,
@@ -108,6 +110,24 @@ def test_a_shorter_horizon_counts_only_the_soups_delivered_in_time() -> None:
     games = run_pair(contestant("cook", CyclePolicy(COOK_CYCLE)), contestant("stay", ScriptedPolicy("stay")),
                      seats=(0,), horizon=100)
     assert games["sparse_return"].tolist() == [40.0, 40.0]  # steps 37 and 76
+
+
+def test_each_role_is_credited_with_the_sub_tasks_it_did() -> None:
+    cook, stay = contestant("cook", CyclePolicy(COOK_CYCLE)), contestant("stay", ScriptedPolicy("stay"))
+    # Ten 39-step cycles, and the eleventh's first two onions by step 400; its dish would come at 404.
+    cook_counts = [32, 10, 10, 10]
+    as_agent = run_pair(cook, stay, seats=(0,), episodes=1).iloc[0]
+    assert [as_agent[f"agent_{task}"] for task in LABOUR_TASKS] == cook_counts
+    assert [as_agent[f"partner_{task}"] for task in LABOUR_TASKS] == [0, 0, 0, 0]
+    # The cook as the partner, in seat 0, while the evaluated agent stays in seat 1.
+    as_partner = run_pair(stay, cook, seats=(1,), episodes=1).iloc[0]
+    assert [as_partner[f"agent_{task}"] for task in LABOUR_TASKS] == [0, 0, 0, 0]
+    assert [as_partner[f"partner_{task}"] for task in LABOUR_TASKS] == cook_counts
+    table = labour_markdown(pd.concat([run_pair(cook, stay, seats=(0,), episodes=1),
+                                       run_pair(stay, cook, seats=(1,), episodes=1)]))
+    assert "| cook | stay | tiny | 0 | 200.0 | 32.00 | 10.00 | 10.00 | 10.00 | 0.00 | 0.00 | 0.00 | 0.00 |" in table
+    assert "| stay | cook | tiny | 1 | 200.0 | 0.00 | 0.00 | 0.00 | 0.00 | 32.00 | 10.00 | 10.00 | 10.00 |" in table
+    assert labour_markdown(pd.DataFrame({"agent": ["a"], "sparse_return": [1.0]})) == ""  # an old games.csv
 
 
 def test_seats_are_really_swapped() -> None:
@@ -309,6 +329,7 @@ def test_the_evaluate_command_writes_the_tidy_csv_and_the_summary(tmp_path, caps
                                        "seed", "episode", "sparse_return"]
     assert len(games) == 2 * 2 * 2 * 2  # agents x partners x seats x episodes
     assert (out / "summary.csv").is_file() and (out / "summary.md").is_file() and (out / "crossplay.png").is_file()
+    assert (out / "labour.md").read_text().startswith("# Who did what")
     assert "games/s" in capsys.readouterr().out
     (out / "summary.csv").unlink()
     assert _cli(["--from-games", str(out / "games.csv"), "--layouts", "cramped_room", "--out", str(out)]) == 0

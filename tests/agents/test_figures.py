@@ -51,8 +51,8 @@ def test_figures_draws_what_the_shipped_set_allows_and_says_why_it_skips_the_res
                                  "e3t_over_mep": {"wall": 0.25, "cpu": 0.25}}))
     assert main(["figures", "--checkpoints", str(_shipped(tmp_path)), "--out", str(out), "--episodes", "1",
                  "--skip-matrix", "--bench-json", str(bench)]) == 0
-    for name in ("table2.md", "h_proxy/bars.png", "h_proxy/prediction.png", "crossplay/crossplay.png",
-                 "curves/cramped_room.png", "index.md"):
+    for name in ("table2.md", "h_proxy/bars.png", "h_proxy/prediction.png", "h_proxy/labour.md",
+                 "crossplay/crossplay.png", "curves/cramped_room.png", "index.md"):
         assert (out / name).is_file(), name
     table = (out / "table2.md").read_text()
     assert "e3t" in table and "sp" in table and "114.1" in table  # ours, then the paper's row
