@@ -8,10 +8,12 @@ harness. ``--ship`` copies what ran into ``agents/checkpoints/`` (finished check
 resumable state of runs a signal stopped, under ``partial/``). ``--no-ray`` runs the same plan
 serially in this process (no Ray needed), and a run stopped by SIGTERM ends it; ``--only
 'e3t_*'`` (repeatable, shell-style patterns on run names) runs part of the plan, to split a sweep
-across shells or machines. A run whose folder is missing but that was shipped (``python -m
-agents ship``) counts as finished when ``agents/checkpoints/<run name>.safetensors`` exists, and is
-resumed from ``partial/<run name>/`` when its stopped state was committed there, so sweeps go on
-across sessions on fresh machines without training a shipped agent again.
+across shells or machines. Each run is trained under a lock (``OUT/.<run name>.lock``), so two
+sweeps started with the same plan share its runs instead of both training the first one. A run
+whose folder is missing but that was shipped (``python -m agents ship``) counts as finished when
+``agents/checkpoints/<run name>.safetensors`` exists, and is resumed from ``partial/<run name>/``
+when its stopped state was committed there, so sweeps go on across sessions on fresh machines
+without training a shipped agent again.
 
 A config (TOML)::
 
@@ -41,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import fnmatch
 import shutil
 import sys
@@ -206,14 +209,41 @@ def _run_in_process(argv: Sequence[str]) -> int:
 
 
 STOPPED = -1  # the code of a run a signal stopped (its state saved) and of the runs not started after it
+BUSY = -2  # the code of a run another sweep is training (it holds the run's lock): skipped, not shipped
+
+
+def lock_path(run: Run) -> Path:
+    return run.folder.parent / f".{run.name}.lock"
+
+
+def run_locked(run: Run) -> int:
+    """Train ``run`` in this process while holding its lock; BUSY if another sweep holds it.
+
+    So two sweeps over the same plan (two shells given the same ``--only``) split the runs between
+    them instead of both writing one run's state. The lock is an flock, released when the process
+    ends however it ends.
+    """
+    path = lock_path(run)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return BUSY
+        if run.status() == "finished":  # another sweep finished it after this one made its plan
+            return 0
+        return _run_in_process(run.command())
 
 
 def execute_serially(runs: list[Run], config: SweepConfig, on_done: RunEnded) -> list[int]:
     """One run after another, each handed to ``on_done`` when it ends; a run that a signal stopped
-    (SIGTERM at the end of a session) ends the sweep."""
+    (SIGTERM at the end of a session) ends the sweep; a run another sweep holds is skipped."""
     codes: list[int] = []
     for run in runs:
-        codes.append(_run_in_process(run.command()))
+        codes.append(run_locked(run))
+        if codes[-1] == BUSY:
+            print(f"busy {run.name}: another sweep is training it; skipped", file=sys.stderr)
+            continue
         on_done(run)
         if codes[-1] == 0 and run.status() != "finished":  # run_sweep reports it as stopped
             break
@@ -229,16 +259,17 @@ def execute_with_ray(runs: list[Run], config: SweepConfig, on_done: RunEnded, *,
     except ImportError as exc:
         raise RuntimeError("Ray is not installed: `pip install -e '.[ray]'`, or run with --no-ray") from exc
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=True)
-    task = ray.remote(num_cpus=config.threads, max_retries=0)(_run_in_process)
+    task = ray.remote(num_cpus=config.threads, max_retries=0)(run_locked)
     try:
-        running = {task.remote(run.command()): run for run in runs}
+        running = {task.remote(run): run for run in runs}
         codes: dict[str, int] = {}
         pending = list(running)
         while pending:
             ended, pending = ray.wait(pending, num_returns=1)
             for ref in ended:
                 codes[running[ref].name] = int(ray.get(ref))
-                on_done(running[ref])
+                if codes[running[ref].name] != BUSY:
+                    on_done(running[ref])
         return [codes[run.name] for run in runs]
     finally:
         ray.shutdown()
@@ -305,14 +336,16 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
 
     codes = executor(todo, config, ship) if todo else []
     codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
-    failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED)]
+    failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED, BUSY)]
     stopped = [r.name for r, code in zip(todo, codes, strict=True) if code == STOPPED]
+    busy = [r.name for r, code in zip(todo, codes, strict=True) if code == BUSY]
     finished = [r for r in runs if r.status() == "finished"]
     summary: dict[str, Any] = {"runs": len(runs), "skipped": len(runs) - len(todo), "ran": len(todo),
-                               "failed": failed, "stopped": stopped, "finished": [r.name for r in finished]}
+                               "failed": failed, "stopped": stopped, "busy": busy,
+                               "finished": [r.name for r in finished]}
     if ship_to is not None:
         summary["shipped"] = shipped
-    if evaluate and config.evaluate and finished and not failed and not stopped:
+    if evaluate and config.evaluate and finished and not failed and not stopped and not busy:
         eval_cfg = config.evaluate
         argv = ["evaluate", "--agents", *[str(r.folder / FINAL_FILE) for r in finished],
                 "--partners", *[str(p) for p in eval_cfg.get("partners", ["h_proxy"])],
@@ -363,7 +396,8 @@ def run(args: argparse.Namespace) -> int:
                         ship_to=SHIPPED_DIR if args.ship else None)
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
           f"{len(summary['failed'])} failed {summary['failed'] or ''}, {len(summary['stopped'])} stopped "
-          f"{summary['stopped'] or ''}")
+          f"{summary['stopped'] or ''}" + (f", {len(summary['busy'])} busy in another sweep {summary['busy']}"
+                                           if summary["busy"] else ""))
     if summary.get("shipped"):
         print(f"shipped to {SHIPPED_DIR}: {', '.join(summary['shipped'])}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

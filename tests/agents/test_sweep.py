@@ -197,3 +197,43 @@ def test_the_ray_executor_runs_each_run_as_a_task_and_reports_each_as_it_ends(tm
     codes = execute_with_ray([dataclasses.replace(runs[0], argv=("--help",)), runs[1]], config,
                              lambda run: ended.append(run.name))
     assert codes == [0, 2] and sorted(ended) == [r.name for r in runs]
+
+
+def test_two_sweeps_over_one_plan_share_its_runs_instead_of_both_training_one(tmp_path, monkeypatch):
+    import fcntl
+
+    import agents.sweep as sweep
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1])
+    started: list[str] = []
+
+    def fake_train(argv):
+        folder = Path(argv[argv.index("--out") + 1])
+        started.append(folder.name)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / FINAL_FILE).write_bytes(b"done")
+        return 0
+
+    shipped: list[str] = []
+    monkeypatch.setattr(sweep, "_run_in_process", fake_train)
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    first = expand(config)[0]
+    sweep.lock_path(first).parent.mkdir(parents=True)
+    with sweep.lock_path(first).open("w") as other_sweep:  # another sweep is training s0
+        fcntl.flock(other_sweep, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
+    assert started == ["sp_cramped_room_s1"] and shipped == ["sp_cramped_room_s1"]  # s0 neither trained nor shipped
+    assert summary["busy"] == ["sp_cramped_room_s0"] and summary["failed"] == summary["stopped"] == []
+    summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
+    assert started == ["sp_cramped_room_s1", "sp_cramped_room_s0"] and summary["busy"] == []
+
+
+def test_a_run_another_sweep_finished_meanwhile_is_not_trained_again(tmp_path, monkeypatch):
+    import agents.sweep as sweep
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0])
+    run = expand(config)[0]
+    monkeypatch.setattr(sweep, "_run_in_process", lambda argv: pytest.fail("trained a finished run"))
+    run.folder.mkdir(parents=True)
+    (run.folder / FINAL_FILE).write_bytes(b"done")
+    assert sweep.run_locked(run) == 0
