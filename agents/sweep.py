@@ -33,6 +33,7 @@ A config (TOML)::
 
     [[methods]]
     name = "sp"
+    seeds = [0]                  # overrides the sweep's seeds for this method (optional)
 
     [evaluate]                   # optional: evaluate the final checkpoints when all are done
     partners = ["h_proxy"]
@@ -70,6 +71,7 @@ class MethodSpec:
     eps: tuple[float | None, ...] = (None,)  # None: the method's own default
     eps_by_layout: dict[str, float] = field(default_factory=dict)  # overrides eps on these layouts
     extra_args: tuple[str, ...] = ()  # passed through to the training command
+    seeds: tuple[int, ...] | None = None  # overrides the sweep's seeds for this method
 
 
 @dataclass(frozen=True)
@@ -143,9 +145,12 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
     for name in layouts:
         if name not in known:
             raise SweepConfigError(f"{origin}: layouts: unknown layout {name!r}; known: {', '.join(sorted(known))}")
-    seeds = need("seeds")
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
-        raise SweepConfigError(f"{origin}: seeds must be a non-empty list of integers")
+    def check_seeds(value: Any, key: str) -> tuple[int, ...]:
+        if not isinstance(value, list) or not value or not all(isinstance(s, int) for s in value):
+            raise SweepConfigError(f"{origin}: {key} must be a non-empty list of integers")
+        return tuple(value)
+
+    seeds = check_seeds(need("seeds"), "seeds")
     steps = need("steps")
     if not isinstance(steps, int | float) or steps <= 0 or steps != int(steps):
         raise SweepConfigError(f"{origin}: steps must be a positive whole number, got {steps!r}")
@@ -160,7 +165,8 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
                 raise SweepConfigError(f"{origin}: methods[{k}].eps_by_layout: unknown layout {layout!r}")
         methods.append(MethodSpec(name=str(spec["name"]), eps=tuple(eps),
                                   eps_by_layout=dict(spec.get("eps_by_layout", {})),
-                                  extra_args=tuple(str(a) for a in spec.get("args", []))))
+                                  extra_args=tuple(str(a) for a in spec.get("args", [])),
+                                  seeds=check_seeds(spec["seeds"], f"methods[{k}].seeds") if "seeds" in spec else None))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
     precision = str(data.get("precision", "float32"))
@@ -169,7 +175,7 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
     except ValueError as exc:
         raise SweepConfigError(f"{origin}: {exc}") from exc
     shipped = Path(data.get("shipped", "agents/checkpoints"))
-    return SweepConfig(out=Path(need("out")), layouts=layouts, seeds=tuple(seeds), steps=int(steps),
+    return SweepConfig(out=Path(need("out")), layouts=layouts, seeds=seeds, steps=int(steps),
                        methods=tuple(methods), threads=int(data.get("threads", 1)), precision=precision,
                        evaluate=data.get("evaluate"),
                        shipped=shipped, partial=Path(data.get("partial", shipped / "partial")))
@@ -182,7 +188,7 @@ def expand(config: SweepConfig) -> list[Run]:
         for layout in config.layouts:
             for eps in method.eps:
                 eps = method.eps_by_layout.get(layout, eps)
-                for seed in config.seeds:
+                for seed in method.seeds or config.seeds:
                     argv = ["train", method.name, "--layout", layout, "--seed", str(seed),
                             "--steps", str(config.steps), "--threads", str(config.threads)]
                     if config.precision != "float32":

@@ -37,6 +37,13 @@ def test_a_sweep_expands_to_layouts_times_seeds_times_methods_times_eps(tmp_path
     assert bf16.argv[bf16.argv.index("--precision") + 1] == "bfloat16"
 
 
+def test_a_method_may_have_its_own_seeds(tmp_path):
+    config = _config(tmp_path, layouts=["cramped_room"], seeds=[0, 1, 2],
+                     methods=[{"name": "mep", "seeds": [0]}, {"name": "sp"}])
+    assert [r.name for r in expand(config)] == ["mep_cramped_room_s0", "sp_cramped_room_s0", "sp_cramped_room_s1",
+                                                "sp_cramped_room_s2"]
+
+
 def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
     config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1, 2])
     finished, stopped, new = expand(config)
@@ -76,6 +83,7 @@ def test_a_failed_run_is_reported_by_name(tmp_path):
         ({"methods": []}, "at least one method"),
         ({"colour": "red"}, "unknown keys"),
         ({"precision": "fp16"}, "precision must be one of float32, bfloat16"),
+        ({"methods": [{"name": "sp", "seeds": [0.5]}]}, r"methods\[0\].seeds must be a non-empty list"),
     ],
 )
 def test_a_bad_sweep_config_says_which_key_is_wrong(tmp_path, changes, message):
