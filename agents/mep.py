@@ -62,8 +62,13 @@ class MEPConfig(BaselineConfig):
     """Stage 1: members of the population (public MEP code: 5)."""
     entropy_coef: float = 0.01
     """Stage 1: weight lambda of the population-entropy bonus (public MEP code: 0.01)."""
-    snapshot_fractions: str = "0.33,0.67,1"
-    """Stage 1: fractions of training at which each member is saved into the pool (0 = the initial weights)."""
+    snapshot_fractions: str = "0,0.33,0.67,1"
+    """Stage 1: fractions of training at which each member is saved into the pool (0 = the initial weights).
+
+    The initial weights are in by default (as the init/mid/final pools of the public MEP and HSP
+    code): without an unskilled partner the ego learns to leave the serving to its partner. On
+    asymmetric_advantages, 0.33,0.67,1 gave an ego that never served from the left seat; with 0
+    added it served there and scored higher with H_proxy (issue 5's note has the figures)."""
     alpha: float = 3.0
     """Stage 2: exponent of the rank-based prioritised sampling (public MEP code: 3; 0 = uniform)."""
     return_window: int = 20

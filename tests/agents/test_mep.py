@@ -88,7 +88,8 @@ def test_tiny_mep_run_trains_both_stages_into_a_policy_that_plays(tmp_path):
     assert main(_tiny_args(tmp_path / "run")) == 0
     run = tmp_path / "run"
     pool = sorted(p.name for p in (run / "pool").iterdir())
-    assert pool == [f"member{k}_u{u:05d}.safetensors" for k in range(3) for u in (1, 2)]  # 0.33 and 0.67 -> 1
+    # the initial weights, then 0.33 and 0.67 of 2 updates -> 1, and 1 -> 2
+    assert pool == [f"member{k}_u{u:05d}.safetensors" for k in range(3) for u in (0, 1, 2)]
     population_rows = read_metrics(run / "population_metrics.csv")
     assert len(population_rows) == 2 and all(r["mep/entropy_bonus"] > 0 for r in population_rows)
     assert len(read_metrics(run / "metrics.csv")) == 2
