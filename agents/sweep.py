@@ -214,7 +214,8 @@ def _run_in_process(argv: Sequence[str]) -> int:
     return int(main(list(argv)))
 
 
-STOPPED = -1  # the code of a run a signal stopped (its state saved) and of the runs not started after it
+STOPPED = -1  # the code of a run a signal stopped (its state saved)
+NOT_STARTED = -3  # the code of the runs a serial sweep did not start after a stop (the session is ending)
 BUSY = -2  # the code of a run another sweep is training (it holds the run's lock): skipped, not shipped
 
 
@@ -253,7 +254,7 @@ def execute_serially(runs: list[Run], config: SweepConfig, on_done: RunEnded) ->
         on_done(run)
         if codes[-1] == 0 and run.status() != "finished":  # run_sweep reports it as stopped
             break
-    return codes + [STOPPED] * (len(runs) - len(codes))
+    return codes + [NOT_STARTED] * (len(runs) - len(codes))
 
 
 def execute_with_ray(runs: list[Run], config: SweepConfig, on_done: RunEnded, *,
@@ -342,16 +343,18 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
 
     codes = executor(todo, config, ship) if todo else []
     codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
-    failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED, BUSY)]
+    failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED, BUSY, NOT_STARTED)]
     stopped = [r.name for r, code in zip(todo, codes, strict=True) if code == STOPPED]
     busy = [r.name for r, code in zip(todo, codes, strict=True) if code == BUSY]
+    not_started = [r.name for r, code in zip(todo, codes, strict=True) if code == NOT_STARTED]
     finished = [r for r in runs if r.status() == "finished"]
-    summary: dict[str, Any] = {"runs": len(runs), "skipped": len(runs) - len(todo), "ran": len(todo),
-                               "failed": failed, "stopped": stopped, "busy": busy,
+    summary: dict[str, Any] = {"runs": len(runs), "skipped": len(runs) - len(todo),
+                               "ran": len(todo) - len(busy) - len(not_started),
+                               "failed": failed, "stopped": stopped, "busy": busy, "not_started": not_started,
                                "finished": [r.name for r in finished]}
     if ship_to is not None:
         summary["shipped"] = shipped
-    if evaluate and config.evaluate and finished and not failed and not stopped and not busy:
+    if evaluate and config.evaluate and finished and not (failed or stopped or busy or not_started):
         eval_cfg = config.evaluate
         argv = ["evaluate", "--agents", *[str(r.folder / FINAL_FILE) for r in finished],
                 "--partners", *[str(p) for p in eval_cfg.get("partners", ["h_proxy"])],
@@ -403,7 +406,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
           f"{len(summary['failed'])} failed {summary['failed'] or ''}, {len(summary['stopped'])} stopped "
           f"{summary['stopped'] or ''}" + (f", {len(summary['busy'])} busy in another sweep {summary['busy']}"
-                                           if summary["busy"] else ""))
+                                           if summary["busy"] else "")
+          + (f", {len(summary['not_started'])} not started after the stop" if summary["not_started"] else ""))
     if summary.get("shipped"):
         print(f"shipped to {SHIPPED_DIR}: {', '.join(summary['shipped'])}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

@@ -169,7 +169,8 @@ def test_a_run_stopped_by_a_signal_ends_a_serial_sweep_and_ships_its_state(tmp_p
     monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
     summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
     assert started == ["sp_cramped_room_s0"]  # the next runs were not started into a dying session
-    assert summary["stopped"] == ["sp_cramped_room_s0", "sp_cramped_room_s1", "sp_cramped_room_s2"]
+    assert summary["stopped"] == ["sp_cramped_room_s0"]
+    assert summary["not_started"] == ["sp_cramped_room_s1", "sp_cramped_room_s2"] and summary["ran"] == 1
     assert summary["failed"] == [] and shipped == summary["shipped"] == ["sp_cramped_room_s0"]
 
 
