@@ -67,7 +67,7 @@ class MEPConfig(BaselineConfig):
 
     The initial weights are in by default (as the init/mid/final pools of the public MEP and HSP
     code): without an unskilled partner the ego learns to leave the serving to its partner. On
-    asymmetric_advantages, 0.33,0.67,1 gave an ego that never served from the left seat; with 0
+    asymmetric_advantages, 0.33,0.67,1 gave an ego that never served from seat 0; with 0
     added it served there and scored 119.2 against 97.8 with H_proxy (docs/results/mep_pool_initial_weights.md)."""
     alpha: float = 3.0
     """Stage 2: exponent of the rank-based prioritised sampling (public MEP code: 3; 0 = uniform)."""

@@ -215,8 +215,8 @@ def _run_in_process(argv: Sequence[str]) -> int:
 
 
 STOPPED = -1  # the code of a run a signal stopped (its state saved)
-NOT_STARTED = -3  # the code of the runs a serial sweep did not start after a stop (the session is ending)
 BUSY = -2  # the code of a run another sweep is training (it holds the run's lock): skipped, not shipped
+NOT_STARTED = -3  # the code of the runs a serial sweep did not start after a stop (the session is ending)
 
 
 def lock_path(run: Run) -> Path:
