@@ -9,7 +9,8 @@
 - ``summary.csv`` and ``summary.md``: the Table 2 style summary, per method and partner method, the
   mean and standard error over seeds per layout and over the 5-layout average, with training hours;
 - ``labour.md``: who did what, per layout and seat (ingredients potted, dishes and soups picked up,
-  soups delivered by the agent and by its partner), to see which side of a pair holds it back;
+  soups delivered, objects put on and taken from counters, by the agent and by its partner), to
+  see which side of a pair holds it back;
 - ``bars.png`` (Figure 4(a)), ``crossplay.png`` (Figure 3(b)) and ``prediction.png`` (Figure 6),
   where the evaluated pairs allow them.
 
@@ -52,9 +53,12 @@ AGENT_ROLE, PARTNER_ROLE = 0, 1
 # Keys of CheckpointHeader.metrics read as training wall time, in this order (hours, then seconds).
 HOURS_KEYS = ("train_hours", "training_hours", "wall_hours", "hours")
 SECONDS_KEYS = ("train_seconds", "training_seconds", "wall_s", "wall_seconds", "wall_time_s", "wall_time")
-# Who did which sub-task, per game and role: the engine's shaped-reward events plus deliveries.
-LABOUR_TASKS = ("ingredients_potted", "dishes_picked", "soups_picked", "soups_delivered")  # EVENT_NAMES order + 1
-LABOUR_COLUMNS = [f"{role}_{task}" for role in ("agent", "partner") for task in LABOUR_TASKS]
+# Who did which sub-task, per game and role, with labour.md's short header for each: the engine's
+# shaped-reward events (EVENT_NAMES order), deliveries, then GamesResult.counter_exchanges.
+LABOUR_TASKS = {"ingredients_potted": "potted", "dishes_picked": "dishes", "soups_picked": "soups",
+                "soups_delivered": "delivered", "counter_puts": "to counter", "counter_takes": "from counter"}
+LABOUR_ROLES = ("agent", "partner")
+LABOUR_COLUMNS = [f"{role}_{task}" for role in LABOUR_ROLES for task in LABOUR_TASKS]
 GAME_COLUMNS = ["agent", "agent_method", "partner", "partner_method", "layout", "seat", "seed", "episode",
                 "sparse_return", "partner_pred_accuracy", "agent_train_hours", "agent_steps", *LABOUR_COLUMNS]
 
@@ -221,7 +225,8 @@ def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HOR
             hits = result.prediction_hits[:, task.seat]
             accuracy = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
         # (episodes, 2 roles, tasks): the agent's seat first, then the partner's
-        labour = np.concatenate([result.events, result.deliveries[:, :, None]], axis=2)[:, [task.seat, 1 - task.seat]]
+        labour = np.concatenate([result.events, result.deliveries[:, :, None], result.counter_exchanges],
+                                axis=2)[:, [task.seat, 1 - task.seat]]
         for episode in range(episodes):
             rows.append({"agent": task.agent.name, "agent_method": task.agent.method, "partner": task.partner.name,
                          "partner_method": task.partner.method, "layout": task.layout, "seat": task.seat,
@@ -298,20 +303,20 @@ def labour_markdown(games: pd.DataFrame) -> str:
     """Who did what: mean sub-task counts per game for the agent and its partner, per layout and seat.
 
     Tells apart the ways a pair can fail, e.g. on forced_coordination whether the agent's side
-    supplies too few onions or the partner's side does not cook what it is given. Empty when
-    ``games`` predates the labour columns.
+    supplies too few onions or the partner's side does not cook what it is given. Only the tasks
+    ``games`` has columns for (an older games.csv has fewer); empty when it has none.
     """
-    if not set(LABOUR_COLUMNS) <= set(games.columns):
+    tasks = [t for t in LABOUR_TASKS if all(f"{role}_{t}" in games.columns for role in LABOUR_ROLES)]
+    if not tasks:
         return ""
+    columns = [f"{role}_{task}" for role in LABOUR_ROLES for task in tasks]
     keys = ["agent_method", "partner_method", "layout", "seat"]
-    table = games.groupby(keys, sort=True)[["sparse_return", *LABOUR_COLUMNS]].mean().reset_index()
-    short = {"ingredients_potted": "potted", "dishes_picked": "dishes", "soups_picked": "soups",
-             "soups_delivered": "delivered"}
+    table = games.groupby(keys, sort=True)[["sparse_return", *columns]].mean().reset_index()
     header = ["method", "partner", "layout", "seat", "return",
-              *[f"{role} {short[task]}" for role in ("agent", "partner") for task in LABOUR_TASKS]]
+              *[f"{role} {LABOUR_TASKS[task]}" for role in LABOUR_ROLES for task in tasks]]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in table.itertuples(index=False):
-        values = [f"{getattr(row, column):.2f}" for column in LABOUR_COLUMNS]
+        values = [f"{getattr(row, column):.2f}" for column in columns]
         lines.append(f"| {row.agent_method} | {row.partner_method} | {row.layout} | {row.seat} | "
                      f"{row.sparse_return:.1f} | " + " | ".join(values) + " |")
     return "\n".join(lines) + "\n"
@@ -450,7 +455,8 @@ def run(args: argparse.Namespace) -> int:
     labour = labour_markdown(games)
     if labour:
         labour = ("# Who did what\n\nMean per game of each role's ingredients potted, useful dish pickups, soup "
-                  "pickups and soups delivered; seat is the agent's seat.\n\n" + labour)
+                  "pickups, soups delivered, and objects put on counters and taken from them; seat is the "
+                  "agent's seat.\n\n" + labour)
         (out / "labour.md").write_text(labour)
         print(labour)
     if not math.isnan(seconds):

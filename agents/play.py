@@ -31,8 +31,18 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from agents.overcooked.engine import NUM_ACTIONS, NUM_EVENTS, STAY, Engine, State
-from agents.overcooked.layouts import Layout
+from agents.overcooked.engine import (
+    DIRECTION_DX,
+    DIRECTION_DY,
+    INTERACT,
+    NOTHING,
+    NUM_ACTIONS,
+    NUM_EVENTS,
+    STAY,
+    Engine,
+    State,
+)
+from agents.overcooked.layouts import COUNTER, Layout
 from agents.policy import Policy, PolicySession, ScriptedPolicy
 
 BATCHED_SESSION_METHOD = "batched_session"
@@ -120,6 +130,22 @@ class GamesResult:
     prediction_counts: np.ndarray | None  # (B, 2) int: steps with a prediction per seat
     events: np.ndarray  # (B, 2, NUM_EVENTS) int: shaped-reward events per seat (EVENT_NAMES order)
     deliveries: np.ndarray  # (B, 2) int: soups delivered per seat
+    counter_exchanges: np.ndarray  # (B, 2, 2) int: per seat, objects put on counters and taken from them
+
+
+def counter_exchanges(engine: Engine, state: State, actions: np.ndarray, held_after: np.ndarray) -> np.ndarray:
+    """(B, 2, 2) int: whether each player put an object on a counter (0) or took one from it (1) this step.
+
+    What hand-overs look like (forced_coordination has no other way to cook): interactions come
+    before movement, so the counter a player acts on is the one its pre-step position and
+    orientation face, and its held object before and after says which way the object went.
+    """
+    x = state.pos[..., 0] + DIRECTION_DX[state.ori]
+    y = state.pos[..., 1] + DIRECTION_DY[state.ori]
+    at_counter = (actions == INTERACT) & (engine.layout.terrain[y, x] == COUNTER)
+    put = at_counter & (state.held != NOTHING) & (held_after == NOTHING)
+    took = at_counter & (state.held == NOTHING) & (held_after != NOTHING)
+    return np.stack([put, took], axis=2).astype(np.int64)
 
 
 def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], batch_size: int) -> GamesResult:
@@ -133,6 +159,7 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
     counts = np.zeros((batch_size, 2), dtype=np.int64)
     events = np.zeros((batch_size, 2, NUM_EVENTS), dtype=np.int64)
     deliveries = np.zeros((batch_size, 2), dtype=np.int64)
+    exchanges = np.zeros((batch_size, 2, 2), dtype=np.int64)
     for _ in range(engine.horizon):
         actions = np.empty((batch_size, 2), dtype=np.int64)
         predictions: list[np.ndarray | None] = []
@@ -148,7 +175,9 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
         returns += result.sparse_reward.sum(axis=1)
         events += result.events
         deliveries += result.sparse_reward > 0  # at most one delivery per player and step
+        exchanges += counter_exchanges(engine, state, actions, result.state.held)
         state = result.state
         last = actions
     predicted = bool(counts.any())
-    return GamesResult(returns, hits if predicted else None, counts if predicted else None, events, deliveries)
+    return GamesResult(returns, hits if predicted else None, counts if predicted else None, events, deliveries,
+                       exchanges)

@@ -23,7 +23,7 @@ from agents.evaluate import (
 )
 from agents.overcooked.engine import EAST, INTERACT, NORTH, SOUTH, STAY, WEST, Engine, State
 from agents.overcooked.layouts import Layout, LayoutError, parse_grid
-from agents.play import PerGameSessions, open_batched_session, play_games
+from agents.play import PerGameSessions, counter_exchanges, open_batched_session, play_games
 from agents.policy import Policy, PolicyInfo, PolicySession, ScriptedPolicy
 
 # Player 1 cooks alone: onions west of (1,1), the pot north of it, dishes south of (1,2),
@@ -115,19 +115,57 @@ def test_a_shorter_horizon_counts_only_the_soups_delivered_in_time() -> None:
 def test_each_role_is_credited_with_the_sub_tasks_it_did() -> None:
     cook, stay = contestant("cook", CyclePolicy(COOK_CYCLE)), contestant("stay", ScriptedPolicy("stay"))
     # Ten 39-step cycles, and the eleventh's first two onions by step 400; its dish would come at 404.
-    cook_counts = [32, 10, 10, 10]
+    # The cook never uses a counter.
+    cook_counts = [32, 10, 10, 10, 0, 0]
     as_agent = run_pair(cook, stay, seats=(0,), episodes=1).iloc[0]
     assert [as_agent[f"agent_{task}"] for task in LABOUR_TASKS] == cook_counts
-    assert [as_agent[f"partner_{task}"] for task in LABOUR_TASKS] == [0, 0, 0, 0]
+    assert [as_agent[f"partner_{task}"] for task in LABOUR_TASKS] == [0] * 6
     # The cook as the partner, in seat 0, while the evaluated agent stays in seat 1.
     as_partner = run_pair(stay, cook, seats=(1,), episodes=1).iloc[0]
-    assert [as_partner[f"agent_{task}"] for task in LABOUR_TASKS] == [0, 0, 0, 0]
+    assert [as_partner[f"agent_{task}"] for task in LABOUR_TASKS] == [0] * 6
     assert [as_partner[f"partner_{task}"] for task in LABOUR_TASKS] == cook_counts
-    table = labour_markdown(pd.concat([run_pair(cook, stay, seats=(0,), episodes=1),
-                                       run_pair(stay, cook, seats=(1,), episodes=1)]))
-    assert "| cook | stay | tiny | 0 | 200.0 | 32.00 | 10.00 | 10.00 | 10.00 | 0.00 | 0.00 | 0.00 | 0.00 |" in table
-    assert "| stay | cook | tiny | 1 | 200.0 | 0.00 | 0.00 | 0.00 | 0.00 | 32.00 | 10.00 | 10.00 | 10.00 |" in table
-    assert labour_markdown(pd.DataFrame({"agent": ["a"], "sparse_return": [1.0]})) == ""  # an old games.csv
+    games = pd.concat([run_pair(cook, stay, seats=(0,), episodes=1), run_pair(stay, cook, seats=(1,), episodes=1)])
+    table = labour_markdown(games)
+    assert ("| cook | stay | tiny | 0 | 200.0 | 32.00 | 10.00 | 10.00 | 10.00 | 0.00 | 0.00 | "
+            "0.00 | 0.00 | 0.00 | 0.00 | 0.00 | 0.00 |") in table
+    assert ("| stay | cook | tiny | 1 | 200.0 | 0.00 | 0.00 | 0.00 | 0.00 | 0.00 | 0.00 | "
+            "32.00 | 10.00 | 10.00 | 10.00 | 0.00 | 0.00 |") in table
+    # An older games.csv without the counter columns still gets the tasks it has.
+    older = labour_markdown(games.drop(columns=[c for c in games.columns if "counter" in c]))
+    assert "| cook | stay | tiny | 0 | 200.0 | 32.00 | 10.00 | 10.00 | 10.00 | 0.00 | 0.00 | 0.00 | 0.00 |" in older
+    assert "counter" not in older
+    assert labour_markdown(pd.DataFrame({"agent": ["a"], "sparse_return": [1.0]})) == ""  # no labour columns at all
+
+
+# From (1,1): take an onion, step south to (1,2), turn west to face the counter at (0,2), put the
+# onion down, take it back, step north again. Later cycles still hold the onion, so the dispenser
+# gives nothing: one put and one take per 7-step cycle.
+COUNTER_CYCLE = [WEST, INTERACT, SOUTH, WEST, INTERACT, INTERACT, NORTH]
+
+
+def test_objects_put_on_and_taken_from_counters_are_counted_per_role() -> None:
+    juggler, stay = contestant("juggler", CyclePolicy(COUNTER_CYCLE)), contestant("stay", ScriptedPolicy("stay"))
+    for seats, role in (((0,), "agent"), ((1,), "partner")):
+        agent, partner = (juggler, stay) if role == "agent" else (stay, juggler)
+        row = run_pair(agent, partner, seats=seats, episodes=2, horizon=70).iloc[0]
+        other = "partner" if role == "agent" else "agent"
+        assert (row[f"{role}_counter_puts"], row[f"{role}_counter_takes"]) == (10, 10)
+        assert (row[f"{other}_counter_puts"], row[f"{other}_counter_takes"]) == (0, 0)
+        assert row[f"{role}_ingredients_potted"] == 0
+
+
+def test_a_counter_exchange_says_which_way_the_object_went() -> None:
+    engine = Engine(TINY, horizon=400, auto_reset=False)
+    state = engine.reset(1)
+    seen = []
+    for action in COUNTER_CYCLE[:6]:
+        actions = np.array([[action, STAY]])
+        after = engine.step(state, actions).state
+        seen.append(counter_exchanges(engine, state, actions, after.held)[0].tolist())
+        state = after
+    nothing = [[0, 0], [0, 0]]
+    # taking from the onion dispenser is not a counter exchange; then put (0), then take (1)
+    assert seen == [nothing, nothing, nothing, nothing, [[1, 0], [0, 0]], [[0, 1], [0, 0]]]
 
 
 def test_seats_are_really_swapped() -> None:
