@@ -13,7 +13,10 @@ sweeps started with the same plan share its runs instead of both training the fi
 whose folder is missing but that was shipped (``python -m agents ship``) counts as finished when
 ``agents/checkpoints/<run name>.safetensors`` exists, and is resumed from ``partial/<run name>/``
 when its stopped state was committed there, so sweeps go on across sessions on fresh machines
-without training a shipped agent again.
+without training a shipped agent again. ``--retrain PATTERN`` trains matching shipped runs anew
+(after a change to how they are trained); the shipped agent stays in place, and in use, until
+the new one ships over it, and committed state under ``partial/`` resumes such a retrain in later
+sessions without the flag (stopped state beats a shipped checkpoint).
 
 A config (TOML)::
 
@@ -282,25 +285,27 @@ def execute_with_ray(runs: list[Run], config: SweepConfig, on_done: RunEnded, *,
         ray.shutdown()
 
 
-def shipped_state(run: Run, config: SweepConfig) -> str | None:
-    """What was shipped for a run whose folder does not exist yet: 'finished' (a checkpoint at
-    ``SHIPPED/<name>.safetensors``), 'resuming' (stopped state under ``PARTIAL/<name>/``) or None."""
+def shipped_state(run: Run, config: SweepConfig, retrain: Sequence[str] = ()) -> str | None:
+    """What was shipped for a run whose folder does not exist yet: 'resuming' (stopped state under
+    ``PARTIAL/<name>/``, which beats a shipped checkpoint: it is a retrain in progress), 'finished'
+    (a checkpoint at ``SHIPPED/<name>.safetensors``, unless the name matches a ``retrain``
+    pattern) or None."""
     if run.folder.exists():
         return None
-    if (config.shipped / f"{run.name}.safetensors").is_file():
-        return "finished"
     if (config.partial / run.name / RESUME_FILE).is_file():
         return "resuming"
+    if (config.shipped / f"{run.name}.safetensors").is_file() and not matches(run, retrain):
+        return "finished"
     return None
 
 
-def seed_from_shipped(runs: list[Run], config: SweepConfig) -> dict[str, str]:
+def seed_from_shipped(runs: list[Run], config: SweepConfig, retrain: Sequence[str] = ()) -> dict[str, str]:
     """Fill run folders that do not exist yet from what was shipped, so a shipped run is finished
     (its checkpoint and metrics copied in) and a committed stopped one resumes. Returns
     {name: 'finished' | 'resuming'}."""
     seeded = {}
     for run in runs:
-        state = shipped_state(run, config)
+        state = shipped_state(run, config, retrain)
         if state == "finished":
             run.folder.mkdir(parents=True)
             shutil.copyfile(config.shipped / f"{run.name}.safetensors", run.folder / FINAL_FILE)
@@ -314,11 +319,15 @@ def seed_from_shipped(runs: list[Run], config: SweepConfig) -> dict[str, str]:
     return seeded
 
 
+def matches(run: Run, patterns: Sequence[str]) -> bool:
+    return any(fnmatch.fnmatchcase(run.name, p) for p in patterns)
+
+
 def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
     """The runs whose name matches one of the shell-style ``patterns`` (all runs when there are none)."""
     if not patterns:
         return runs
-    chosen = [r for r in runs if any(fnmatch.fnmatchcase(r.name, p) for p in patterns)]
+    chosen = [r for r in runs if matches(r, patterns)]
     if not chosen:
         raise SweepConfigError(f"--only {' '.join(patterns)} matches no run; the runs are: "
                                + ", ".join(r.name for r in runs))
@@ -326,11 +335,11 @@ def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
 
 
 def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True, only: Sequence[str] = (),
-              ship_to: Path | None = None) -> dict[str, Any]:
+              ship_to: Path | None = None, retrain: Sequence[str] = ()) -> dict[str, Any]:
     """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
     runs; returns a summary."""
     runs = select(expand(config), only)
-    seed_from_shipped(runs, config)
+    seed_from_shipped(runs, config, retrain)
     todo = [r for r in runs if r.status() != "finished"]
     shipped: list[str] = []
 
@@ -376,6 +385,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "state under partial/, which the next session's sweep resumes)")
     parser.add_argument("--only", action="append", default=[], metavar="PATTERN",
                         help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
+    parser.add_argument("--retrain", action="append", default=[], metavar="PATTERN",
+                        help="train matching shipped runs anew (repeatable); the shipped agent stays until the "
+                             "new one ships, and later sweeps resume the retrain from partial/ without this flag")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -386,11 +398,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if not args.dry_run:
-        for name, how in seed_from_shipped(runs, config).items():
+        for name, how in seed_from_shipped(runs, config, args.retrain).items():
             source = config.shipped / f"{name}.safetensors" if how == "finished" else config.partial / name
             print(f"{how} {name}: from {source}")
     for r in runs:
-        status = {"finished": "shipped", "resuming": "stopped"}.get(shipped_state(r, config) or "", r.status())
+        status = {"finished": "shipped", "resuming": "stopped"}.get(shipped_state(r, config, args.retrain) or "",
+                                                                     r.status())
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
     if args.dry_run:
         return 0
@@ -402,7 +415,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.e3t import SHIPPED_DIR
 
     summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate, only=args.only,
-                        ship_to=SHIPPED_DIR if args.ship else None)
+                        ship_to=SHIPPED_DIR if args.ship else None, retrain=args.retrain)
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
           f"{len(summary['failed'])} failed {summary['failed'] or ''}, {len(summary['stopped'])} stopped "
           f"{summary['stopped'] or ''}" + (f", {len(summary['busy'])} busy in another sweep {summary['busy']}"

@@ -127,6 +127,44 @@ def test_a_shipped_run_counts_as_finished_on_a_fresh_machine(tmp_path):
     assert (shipped_run.folder / "metrics.csv").read_text() == "step\n1\n"
 
 
+def test_retrain_trains_a_shipped_run_anew_and_the_shipped_agent_stays_until_then(tmp_path):
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1],
+                     partial=str(tmp_path / "partial"))
+    retrained, kept = expand(config)
+    (tmp_path / "shipped").mkdir()
+    for run in (retrained, kept):
+        (tmp_path / "shipped" / f"{run.name}.safetensors").write_bytes(b"old weights")
+    seen: list[list[str]] = []
+
+    def fake_executor(todo, cfg, on_done):
+        seen.extend(r.command() for r in todo)
+        return [0] * len(todo)
+
+    summary = run_sweep(config, executor=fake_executor, evaluate=False, retrain=[retrained.name])
+    assert seen == [list(retrained.argv)] and summary["skipped"] == 1  # started fresh, not resumed; the other skipped
+    assert not (retrained.folder / FINAL_FILE).exists()  # not seeded from the old checkpoint
+    assert (tmp_path / "shipped" / f"{retrained.name}.safetensors").read_bytes() == b"old weights"
+
+
+def test_a_committed_retrain_resumes_although_the_old_agent_is_still_shipped(tmp_path):
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0],
+                     partial=str(tmp_path / "partial"))
+    (run,) = expand(config)
+    (tmp_path / "shipped").mkdir()
+    (tmp_path / "shipped" / f"{run.name}.safetensors").write_bytes(b"old weights")
+    (tmp_path / "partial" / run.name).mkdir(parents=True)
+    (tmp_path / "partial" / run.name / RESUME_FILE).write_bytes(b"retrain state")
+    seen: list[list[str]] = []
+
+    def fake_executor(todo, cfg, on_done):
+        seen.extend(r.command() for r in todo)
+        return [0] * len(todo)
+
+    run_sweep(config, executor=fake_executor, evaluate=False)  # no --retrain in the later session
+    assert seen == [[*run.argv, "--resume"]]
+    assert (run.folder / RESUME_FILE).read_bytes() == b"retrain state"
+
+
 def test_only_runs_the_runs_whose_names_match(tmp_path):
     config = _config(tmp_path)
     seen: list[str] = []
