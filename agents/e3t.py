@@ -940,7 +940,8 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
     """Copy a run's final checkpoint to ``directory/<name>.safetensors`` (and its metrics.csv to
     ``directory/metrics/<name>.csv``) and record it in the manifest (name, algorithm, layout, seed,
     steps, metrics, sha256); a run that has not finished ships its latest checkpoint and resume state
-    to ``directory/partial/<name>/`` instead."""
+    to ``directory/partial/<name>/`` instead (and, while a finished agent of that name is shipped,
+    leaves its manifest entry alone: the run is retraining it)."""
     import shutil
 
     from agents.checkpoint import file_sha256, read_header
@@ -972,6 +973,8 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
         entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": config.get("algorithm"),
                  "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
                  "metrics": {}, "sha256": file_sha256(dest)}
+    if not final.is_file() and (directory / f"{name}.safetensors").is_file():
+        return dest  # a retrain in progress (sweep --retrain): the manifest goes on describing the agent in use
     manifest = directory / MANIFEST_NAME
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)

@@ -299,6 +299,21 @@ def shipped_state(run: Run, config: SweepConfig, retrain: Sequence[str] = ()) ->
     return None
 
 
+def set_aside_for_retrain(runs: list[Run], retrain: Sequence[str]) -> list[Path]:
+    """Move the folders of finished runs that match ``retrain`` to ``<folder>.before-retrain[-N]``
+    (kept, not deleted), so those runs start anew; returns where they went."""
+    moved = []
+    for run in runs:
+        if matches(run, retrain) and run.status() == "finished":
+            target, n = run.folder.with_name(run.folder.name + ".before-retrain"), 1
+            while target.exists():
+                n += 1
+                target = run.folder.with_name(f"{run.folder.name}.before-retrain-{n}")
+            run.folder.rename(target)
+            moved.append(target)
+    return moved
+
+
 def seed_from_shipped(runs: list[Run], config: SweepConfig, retrain: Sequence[str] = ()) -> dict[str, str]:
     """Fill run folders that do not exist yet from what was shipped, so a shipped run is finished
     (its checkpoint and metrics copied in) and a committed stopped one resumes. Returns
@@ -339,6 +354,7 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
     """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
     runs; returns a summary."""
     runs = select(expand(config), only)
+    set_aside_for_retrain(runs, retrain)
     seed_from_shipped(runs, config, retrain)
     todo = [r for r in runs if r.status() != "finished"]
     shipped: list[str] = []
@@ -398,12 +414,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if not args.dry_run:
+        for folder in set_aside_for_retrain(runs, args.retrain):
+            print(f"retrain: the finished run folder is kept at {folder}")
         for name, how in seed_from_shipped(runs, config, args.retrain).items():
             source = config.shipped / f"{name}.safetensors" if how == "finished" else config.partial / name
             print(f"{how} {name}: from {source}")
     for r in runs:
         status = {"finished": "shipped", "resuming": "stopped"}.get(shipped_state(r, config, args.retrain) or "",
                                                                      r.status())
+        if status == "finished" and matches(r, args.retrain):  # its folder is set aside when the sweep runs
+            status = "retrain"
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
     if args.dry_run:
         return 0

@@ -274,6 +274,25 @@ def test_shipping_a_finished_run_retires_its_partial_state(tmp_path):
     assert not (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7").exists()
 
 
+def test_a_stopped_retrain_ships_its_state_but_the_manifest_keeps_the_agent_in_use(tmp_path):
+    import json
+
+    from agents.e3t import ship_run
+
+    train(_tiny_config(total_steps=80), out=tmp_path / "old", progress=False)
+    ship_run(tmp_path / "old", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
+    before = (tmp_path / "ckpt" / "manifest.json").read_text()
+    train(_tiny_config(), out=tmp_path / "retrain", progress=False, max_updates=1)
+    ship_run(tmp_path / "retrain", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7" / "resume.pt").is_file()
+    assert (tmp_path / "ckpt" / "manifest.json").read_text() == before
+    train(_tiny_config(), out=tmp_path / "retrain", resume=True, progress=False)
+    ship_run(tmp_path / "retrain", name="e3t_tiny_s7", directory=tmp_path / "ckpt")  # finished: replaces the old one
+    (model,) = json.loads((tmp_path / "ckpt" / "manifest.json").read_text())["models"]
+    assert model["finished"] and model["steps"] == _tiny_config().total_steps
+    assert not (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7").exists()
+
+
 def test_sigterm_finishes_the_update_and_leaves_a_resumable_run(tmp_path):
     import os
     import signal

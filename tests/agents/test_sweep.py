@@ -146,6 +146,23 @@ def test_retrain_trains_a_shipped_run_anew_and_the_shipped_agent_stays_until_the
     assert (tmp_path / "shipped" / f"{retrained.name}.safetensors").read_bytes() == b"old weights"
 
 
+def test_retrain_sets_a_finished_run_folder_aside_instead_of_skipping_it(tmp_path):
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0])
+    (run,) = expand(config)
+    run.folder.mkdir(parents=True)
+    (run.folder / FINAL_FILE).write_bytes(b"old weights")
+    seen: list[str] = []
+
+    def fake_executor(todo, cfg, on_done):
+        seen.extend(r.name for r in todo)
+        return [0] * len(todo)
+
+    run_sweep(config, executor=fake_executor, evaluate=False, retrain=["sp_*"])
+    assert seen == [run.name]
+    kept = run.folder.with_name(run.folder.name + ".before-retrain")
+    assert (kept / FINAL_FILE).read_bytes() == b"old weights"  # kept, not deleted
+
+
 def test_a_committed_retrain_resumes_although_the_old_agent_is_still_shipped(tmp_path):
     config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0],
                      partial=str(tmp_path / "partial"))
