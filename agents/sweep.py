@@ -403,7 +403,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
     parser.add_argument("--retrain", action="append", default=[], metavar="PATTERN",
                         help="train matching shipped runs anew (repeatable); the shipped agent stays until the "
-                             "new one ships, and later sweeps resume the retrain from partial/ without this flag")
+                             "new one ships, and later sweeps resume the retrain from partial/ without this flag "
+                             "(give it once: a sweep given it after the retrain finished would start another)")
 
 
 def run(args: argparse.Namespace) -> int:
