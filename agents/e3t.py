@@ -962,6 +962,8 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
             shutil.rmtree(dest_dir, ignore_errors=True)
             shutil.copytree(run, dest_dir, ignore=shutil.ignore_patterns("tb", "*.tmp"))
         dest = dest_dir / CHECKPOINT_FILE
+        if (directory / f"{name}.safetensors").is_file():
+            return dest  # a retrain in progress (sweep --retrain): the manifest goes on describing the agent in use
     if dest.is_file():
         header = read_header(dest)
         entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": header.algorithm,
@@ -973,8 +975,6 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
         entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": config.get("algorithm"),
                  "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
                  "metrics": {}, "sha256": file_sha256(dest)}
-    if not final.is_file() and (directory / f"{name}.safetensors").is_file():
-        return dest  # a retrain in progress (sweep --retrain): the manifest goes on describing the agent in use
     manifest = directory / MANIFEST_NAME
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)
