@@ -11,6 +11,8 @@
 - ``labour.md``: who did what, per layout and seat (ingredients potted, dishes and soups picked up,
   soups delivered, objects put on and taken from counters, by the agent and by its partner), to
   see which side of a pair holds it back;
+- ``handovers.csv`` and ``handovers.md``: the same counter puts and takes split by counter, to see
+  where a hand-over fails (an agent that never looks where its partner puts things);
 - ``bars.png`` (Figure 4(a)), ``crossplay.png`` (Figure 3(b)) and ``prediction.png`` (Figure 6),
   where the evaluated pairs allow them.
 
@@ -61,6 +63,10 @@ LABOUR_ROLES = ("agent", "partner")
 LABOUR_COLUMNS = [f"{role}_{task}" for role in LABOUR_ROLES for task in LABOUR_TASKS]
 GAME_COLUMNS = ["agent", "agent_method", "partner", "partner_method", "layout", "seat", "seed", "episode",
                 "sparse_return", "partner_pred_accuracy", "agent_train_hours", "agent_steps", *LABOUR_COLUMNS]
+# Hand-overs per counter: one row per (agent, partner, layout, seat, seed, role, counter) that the role
+# used, with the mean objects per game it put on (puts) and took from (takes) that counter at (x, y).
+HANDOVER_COLUMNS = ["agent", "agent_method", "partner", "partner_method", "layout", "seat", "seed", "role",
+                    "x", "y", "puts", "takes"]
 
 
 @dataclass(frozen=True)
@@ -190,6 +196,7 @@ def plan(agents: Sequence[Contestant], partners: Sequence[Contestant], *, layout
 class Evaluation:
     games: pd.DataFrame  # one row per game, GAME_COLUMNS
     seconds: float  # wall time of playing
+    handovers: pd.DataFrame  # per counter a role used, HANDOVER_COLUMNS
 
     @property
     def games_per_second(self) -> float:
@@ -206,6 +213,7 @@ def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HOR
     layout_objects = dict(layout_objects or {})
     engines: dict[str, Engine] = {}
     rows: list[dict] = []
+    handovers: list[dict] = []
     start = time.perf_counter()
     for task in tqdm(tasks, desc="evaluate", unit="batch", disable=not progress):
         if task.layout not in engines:
@@ -235,8 +243,17 @@ def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HOR
                          "partner_pred_accuracy": float(accuracy[episode]),
                          "agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps,
                          **dict(zip(LABOUR_COLUMNS, labour[episode].ravel().tolist(), strict=True))})
+        traffic = result.counter_traffic[:, [task.seat, 1 - task.seat]].mean(axis=0)  # (roles, put/take, C)
+        for role, per_role in zip(LABOUR_ROLES, traffic, strict=True):
+            for (x, y), (puts, takes) in zip(result.counter_cells, per_role.T, strict=True):
+                if puts or takes:
+                    handovers.append({"agent": task.agent.name, "agent_method": task.agent.method,
+                                      "partner": task.partner.name, "partner_method": task.partner.method,
+                                      "layout": task.layout, "seat": task.seat, "seed": task.seed, "role": role,
+                                      "x": x, "y": y, "puts": float(puts), "takes": float(takes)})
     seconds = time.perf_counter() - start
-    return Evaluation(pd.DataFrame(rows, columns=GAME_COLUMNS), seconds)
+    return Evaluation(pd.DataFrame(rows, columns=GAME_COLUMNS), seconds,
+                      pd.DataFrame(handovers, columns=HANDOVER_COLUMNS))
 
 
 # ---------------------------------------------------------------- summaries
@@ -320,6 +337,40 @@ def labour_markdown(games: pd.DataFrame) -> str:
         lines.append(f"| {row.agent_method} | {row.partner_method} | {row.layout} | {row.seat} | "
                      f"{row.sparse_return:.1f} | " + " | ".join(values) + " |")
     return "\n".join(lines) + "\n"
+
+
+def handovers_markdown(handovers: pd.DataFrame, games: pd.DataFrame,
+                       layout_objects: dict[str, Layout] | None = None) -> str:
+    """Where hand-overs happen: per layout, objects put on / taken from each counter per game, by role.
+
+    Rows are (method, partner, seat, role), averaged over the seed units (agent x evaluation seed) in
+    ``games``, a unit that never used a counter counting as zero; columns are the counters anyone
+    used, by (x, y) on the layout drawn above the table. Shows, e.g. on forced_coordination, whether
+    an agent looks for objects on the counters its partner puts them on. Empty without hand-overs.
+    """
+    if handovers.empty:
+        return ""
+    keys = ["agent_method", "partner_method", "layout", "seat"]
+    units = games.drop_duplicates([*keys, "agent", "seed"]).groupby(keys).size()
+    out = []
+    for layout, at_layout in handovers.groupby("layout", sort=False):
+        cells = sorted({(int(x), int(y)) for x, y in zip(at_layout["x"], at_layout["y"], strict=True)},
+                       key=lambda c: (c[1], c[0]))
+        sums = at_layout.groupby([*keys, "role", "x", "y"])[["puts", "takes"]].sum()
+        grid = (layout_objects or {}).get(str(layout)) or load_layout(str(layout))
+        out.append(f"### {layout}\n\n```\n" + "\n".join(grid.grid) + "\n```\n")
+        header = ["method", "partner", "seat", "role", *[f"{x},{y}" for x, y in cells]]
+        out += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for (method, partner, seat), n in units.xs(layout, level="layout").items():
+            for role in LABOUR_ROLES:
+                values = []
+                for x, y in cells:
+                    key = (method, partner, layout, seat, role, x, y)
+                    puts, takes = (sums.loc[key] / n).tolist() if key in sums.index else (0.0, 0.0)
+                    values.append(f"{puts:.1f} / {takes:.1f}" if puts or takes else "")
+                out.append(f"| {method} | {partner} | {seat} | {role} | " + " | ".join(values) + " |")
+        out.append("")
+    return "\n".join(out)
 
 
 def _fmt(mean: float, se: float, digits: int = 1) -> str:
@@ -418,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
     if args.from_games is not None:
         games = pd.read_csv(args.from_games)
         games = games[games["layout"].isin(layouts)]
-        seconds = math.nan
+        seconds, per_counter = math.nan, None
     else:
         tasks = plan(agents, partners, layouts=layouts, seats=seats, seeds=args.seeds)
         played = [(c, set(seats)) for c in agents] + [(c, {1 - s for s in seats}) for c in partners]
@@ -433,11 +484,17 @@ def run(args: argparse.Namespace) -> int:
             print("error: nothing to evaluate (no agent and partner share a layout in --layouts)", file=sys.stderr)
             return 2
         result = evaluate(tasks, episodes=args.episodes, horizon=args.horizon, progress=not args.no_progress)
-        games, seconds = result.games, result.seconds
+        games, seconds, per_counter = result.games, result.seconds, result.handovers
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.from_games is None:
+    if per_counter is not None:
         games.to_csv(out / "games.csv", index=False)
+        per_counter.to_csv(out / "handovers.csv", index=False)
+        handovers = handovers_markdown(per_counter, games)
+        if handovers:
+            (out / "handovers.md").write_text(
+                "# Hand-overs per counter\n\nMean objects per game each role put on / took from each counter "
+                "(columns: x,y on the layout above the table); seat is the agent's seat.\n\n" + handovers)
     summary = summarise(games, layouts=layouts)
     summary.to_csv(out / "summary.csv", index=False)
     table = table2_markdown(summary, method_hours(games), layouts=layouts)

@@ -155,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
             (out / "table2.md").write_text(table2_with_paper(summary, bench))
             index.drawn += [("Table 2", "table2.md"), ("Figure 4(a)", "h_proxy/bars.png"),
                             ("who did what with H_proxy (not in the paper)", "h_proxy/labour.md")]
+            if (out / "h_proxy" / "handovers.md").is_file():
+                index.drawn.append(("hand-overs per counter with H_proxy (not in the paper)", "h_proxy/handovers.md"))
             if (out / "h_proxy" / "prediction.png").is_file():
                 index.drawn.append(("Figure 6", "h_proxy/prediction.png"))
         else:

@@ -130,7 +130,13 @@ class GamesResult:
     prediction_counts: np.ndarray | None  # (B, 2) int: steps with a prediction per seat
     events: np.ndarray  # (B, 2, NUM_EVENTS) int: shaped-reward events per seat (EVENT_NAMES order)
     deliveries: np.ndarray  # (B, 2) int: soups delivered per seat
-    counter_exchanges: np.ndarray  # (B, 2, 2) int: per seat, objects put on counters and taken from them
+    counter_traffic: np.ndarray  # (B, 2, 2, C) int: per seat, objects put on (0) and taken from (1) each counter
+    counter_cells: tuple[tuple[int, int], ...]  # (x, y) of counter c, in the layout's row-major order
+
+    @property
+    def counter_exchanges(self) -> np.ndarray:
+        """(B, 2, 2) int: per seat, objects put on any counter and taken from any counter."""
+        return self.counter_traffic.sum(axis=3)
 
 
 def counter_exchanges(engine: Engine, state: State, actions: np.ndarray, held_after: np.ndarray) -> np.ndarray:
@@ -140,12 +146,16 @@ def counter_exchanges(engine: Engine, state: State, actions: np.ndarray, held_af
     before movement, so the counter a player acts on is the one its pre-step position and
     orientation face, and its held object before and after says which way the object went.
     """
-    x = state.pos[..., 0] + DIRECTION_DX[state.ori]
-    y = state.pos[..., 1] + DIRECTION_DY[state.ori]
+    x, y = faced_cells(state)
     at_counter = (actions == INTERACT) & (engine.layout.terrain[y, x] == COUNTER)
     put = at_counter & (state.held != NOTHING) & (held_after == NOTHING)
     took = at_counter & (state.held == NOTHING) & (held_after != NOTHING)
     return np.stack([put, took], axis=2).astype(np.int64)
+
+
+def faced_cells(state: State) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 2) int x and y of the cell each player faces (the one an interaction acts on)."""
+    return state.pos[..., 0] + DIRECTION_DX[state.ori], state.pos[..., 1] + DIRECTION_DY[state.ori]
 
 
 def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], batch_size: int) -> GamesResult:
@@ -159,7 +169,11 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
     counts = np.zeros((batch_size, 2), dtype=np.int64)
     events = np.zeros((batch_size, 2, NUM_EVENTS), dtype=np.int64)
     deliveries = np.zeros((batch_size, 2), dtype=np.int64)
-    exchanges = np.zeros((batch_size, 2, 2), dtype=np.int64)
+    cells = tuple(engine.layout.cells(COUNTER))
+    counter_index = np.full(engine.layout.terrain.shape, -1, dtype=np.int64)  # (y, x) -> counter c
+    for c, (x, y) in enumerate(cells):
+        counter_index[y, x] = c
+    traffic = np.zeros((batch_size, 2, 2, len(cells)), dtype=np.int64)
     for _ in range(engine.horizon):
         actions = np.empty((batch_size, 2), dtype=np.int64)
         predictions: list[np.ndarray | None] = []
@@ -175,9 +189,13 @@ def play_games(engine: Engine, sessions: tuple[BatchedSession, BatchedSession], 
         returns += result.sparse_reward.sum(axis=1)
         events += result.events
         deliveries += result.sparse_reward > 0  # at most one delivery per player and step
-        exchanges += counter_exchanges(engine, state, actions, result.state.held)
+        game, player, way = np.nonzero(counter_exchanges(engine, state, actions, result.state.held))
+        if len(game):
+            faced_x, faced_y = faced_cells(state)
+            cell = counter_index[faced_y[game, player], faced_x[game, player]]
+            np.add.at(traffic, (game, player, way, cell), 1)
         state = result.state
         last = actions
     predicted = bool(counts.any())
     return GamesResult(returns, hits if predicted else None, counts if predicted else None, events, deliveries,
-                       exchanges)
+                       traffic, cells)

@@ -13,6 +13,7 @@ from agents.evaluate import (
     Contestant,
     crossplay_matrix,
     evaluate,
+    handovers_markdown,
     labour_markdown,
     mean_and_se,
     parse_layouts,
@@ -415,3 +416,20 @@ def test_the_figures_are_drawn_from_the_games_table(tmp_path) -> None:
     assert sorted(p.name for p in written) == ["bars.png", "crossplay.png", "prediction.png",
                                                "prediction_steps.png"]
     assert all(p.stat().st_size > 1000 for p in written)
+
+
+def test_hand_overs_are_credited_to_the_counter_and_averaged_over_seed_units() -> None:
+    juggler, stay = contestant("juggler", CyclePolicy(COUNTER_CYCLE), "j"), contestant("stay", ScriptedPolicy("stay"))
+    idle = contestant("idle", ScriptedPolicy("stay"), "j")  # same method as the juggler, never uses a counter
+    tasks = plan([juggler, idle], [stay], layouts=["tiny"], seats=(0,), seeds=(0,))
+    result = evaluate(tasks, episodes=2, horizon=70, layout_objects={"tiny": TINY})
+    rows = result.handovers
+    # Only the juggler's counter west of (1,2) saw traffic: 10 puts and 10 takes a game.
+    used = rows[["agent", "role", "x", "y", "puts", "takes"]].values.tolist()
+    assert used == [["juggler", "agent", 0, 2, 10.0, 10.0]]
+    text = handovers_markdown(rows, result.games, {"tiny": TINY})
+    assert "| method | partner | seat | role | 0,2 |" in text
+    # the two agents of method "j" average to 5 / 5: the idle one counts as zero
+    assert "| j | stay | 0 | agent | 5.0 / 5.0 |" in text
+    assert "| j | stay | 0 | partner |  |" in text
+    assert handovers_markdown(rows.iloc[:0], result.games) == ""
