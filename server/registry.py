@@ -59,10 +59,13 @@ class AgentRegistry:
             return registry
         root = folder.resolve()
         files = []
+        unfinished: dict[Path, int] = {}  # run folder under partial/ -> checkpoints skipped
         for path in sorted(folder.rglob(f"*{CHECKPOINT_SUFFIX}")):
-            if PARTIAL_FOLDER in path.relative_to(folder).parts[:-1]:
+            parts = path.relative_to(folder).parts
+            if PARTIAL_FOLDER in parts[:-1]:
                 # Unfinished training runs kept so they can resume: not agents to put in front of people.
-                log.info("skipping %s: an unfinished run (in %s/)", path, PARTIAL_FOLDER)
+                run = folder.joinpath(*parts[:parts.index(PARTIAL_FOLDER) + 2])
+                unfinished[run] = unfinished.get(run, 0) + 1
                 continue
             # A link (to a file, or a linked folder on the way) may point anywhere: only what
             # really lies inside the checkpoint folder is loaded.
@@ -70,6 +73,8 @@ class AgentRegistry:
                 registry._refuse(path, f"it resolves to {path.resolve()}, outside the checkpoint folder {root}")
             elif path.is_file():
                 files.append(path)
+        for run, count in unfinished.items():
+            log.info("skipping %s: an unfinished run (%d checkpoint%s)", run, count, "" if count == 1 else "s")
         if loader is None:
             for path in files:
                 registry._refuse(path, "no checkpoint loader (agents.checkpoint is missing)")

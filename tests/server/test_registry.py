@@ -25,12 +25,18 @@ def test_every_loadable_checkpoint_in_the_folder_and_below_becomes_an_agent(tmp_
     assert registry.refused == []
 
 
-def test_unfinished_runs_kept_under_partial_are_not_served(tmp_path):
-    (tmp_path / "partial" / "e3t_cramped_room_s0").mkdir(parents=True)
-    (tmp_path / "partial" / "e3t_cramped_room_s0" / "good_unfinished.safetensors").write_bytes(b"")
+def test_unfinished_runs_kept_under_partial_are_not_served_and_logged_once_each(tmp_path, caplog):
+    run = tmp_path / "partial" / "mep_cramped_room_s0"
+    (run / "pool").mkdir(parents=True)
+    (run / "good_unfinished.safetensors").write_bytes(b"")
+    for member in range(3):
+        (run / "pool" / f"good_member{member}.safetensors").write_bytes(b"")
     (tmp_path / "good_finished.safetensors").write_bytes(b"")
-    registry = AgentRegistry.from_folder(tmp_path, loader=fake_loader)
+    with caplog.at_level(logging.INFO, logger="server.registry"):
+        registry = AgentRegistry.from_folder(tmp_path, loader=fake_loader)
     assert registry.names() == ["good_finished", "random", "stay"] and registry.refused == []
+    skipped = [r.getMessage() for r in caplog.records if "an unfinished run" in r.getMessage()]
+    assert skipped == [f"skipping {run}: an unfinished run (4 checkpoints)"]
 
 
 def test_a_bad_checkpoint_is_refused_with_a_log_line_naming_it_and_the_others_still_load(tmp_path, caplog):
