@@ -92,5 +92,9 @@ def test_the_demo_protocol_runs_with_the_shipped_checkpoints():
     registry = AgentRegistry.from_folder(SHIPPED_DIR, loader=default_loader())
     table = resolve_agents(load_protocol(shipped_protocols()["demo"]), registry, agent_map={})
     assert table.missing == ()
-    assert table.get("e3t_cramped_room_eps0.5_s0", "cramped_room") == "e3t_cramped_room_eps0.5_s0"
-    assert table.get("mep_cramped_room_s0", "cramped_room") == "mep_cramped_room_s0"
+    for layout in ("cramped_room", "asymmetric_advantages", "coordination_ring"):
+        assert table.get("e3t", layout) == f"e3t_{layout}_eps0.5_s0"
+        assert table.get("mep", layout) == f"mep_{layout}_s0"
+    # eps 0 on forced_coordination, and the seed-0 agent of the three there
+    assert table.get("e3t", "forced_coordination") == "e3t_forced_coordination_eps0_s0"
+    assert table.get("mep", "forced_coordination") == "mep_forced_coordination_s0"
