@@ -76,10 +76,12 @@ def _parse_number(kind: type) -> Callable[[str], Any]:
 
 
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, skip: Sequence[str] = (),
-                            defaults: dict[str, Any] | None = None) -> None:
+                            defaults: dict[str, Any] | None = None, unset: Sequence[str] = ()) -> None:
     """One ``--option`` per field of a config dataclass, with the field's docstring as help.
 
-    Booleans get ``--name/--no-name``; ints accept scientific notation (``--steps 5e6``).
+    Booleans get ``--name/--no-name``; ints accept scientific notation (``--steps 5e6``). Options
+    in ``unset`` stay out of the namespace unless given (their help still shows the default), so
+    the caller can tell a value asked for from a default, as ``--resume`` must.
     """
     docs = field_docs(cls)
     defaults = defaults or {}
@@ -91,18 +93,20 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, skip:
         flag = "--" + name.replace("_", "-")
         help_text = docs.get(name, "") + f" (default: {default})"
         kind = type(default)
+        given_default = argparse.SUPPRESS if name in unset else default
         if kind is bool:
-            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=default,
+            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=given_default,
                                 help=docs.get(name, ""))
         elif kind in (int, float):
-            parser.add_argument(flag, dest=name, type=_parse_number(kind), default=default, help=help_text)
+            parser.add_argument(flag, dest=name, type=_parse_number(kind), default=given_default, help=help_text)
         else:
-            parser.add_argument(flag, dest=name, type=str, default=default, help=help_text)
+            parser.add_argument(flag, dest=name, type=str, default=given_default, help=help_text)
 
 
-def dataclass_from_args(cls: type, args: argparse.Namespace) -> Any:
+def dataclass_from_args(cls: type, args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
+    """``cls`` from the parsed options, over ``base`` (values for the options not given)."""
     names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in vars(args).items() if k in names})
+    return cls(**{**(base or {}), **{k: v for k, v in vars(args).items() if k in names}})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -111,10 +115,10 @@ def dataclass_from_args(cls: type, args: argparse.Namespace) -> Any:
 
 def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None]:
     def configure(parser: argparse.ArgumentParser) -> None:
-        from agents.e3t import TrainConfig, algorithm_defaults
+        from agents.e3t import RESUMABLE_SETTINGS, TrainConfig, algorithm_defaults
 
         add_dataclass_arguments(parser, TrainConfig, skip=("algorithm",),
-                                defaults=algorithm_defaults(algorithm))
+                                defaults=algorithm_defaults(algorithm), unset=RESUMABLE_SETTINGS)
         parser.add_argument("--steps", dest="total_steps", type=_parse_number(int), default=argparse.SUPPRESS,
                             help="alias of --total-steps")
         parser.add_argument("--out", type=Path, required=True,
@@ -128,9 +132,10 @@ def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None
 
 def _run_train(algorithm: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        from agents.e3t import RunFolderError, TrainConfig, train
+        from agents.e3t import RunFolderError, TrainConfig, saved_settings, train
 
-        config = dataclasses.replace(dataclass_from_args(TrainConfig, args), algorithm=algorithm)
+        kept = saved_settings(args.out) if args.resume else {}  # an option left out keeps the run's value
+        config = dataclasses.replace(dataclass_from_args(TrainConfig, args, kept), algorithm=algorithm)
         try:
             result = train(config, out=args.out, resume=args.resume, progress=not args.no_progress)
         except RunFolderError as exc:

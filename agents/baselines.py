@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, load_checkpoint, save_checkpoint
+from agents.e3t import RESUMABLE_SETTINGS, saved_settings
 from agents.e3t import TrainConfig as _E3T_DEFAULTS  # one source of truth for the shared PPO settings
 from agents.networks import NetworkConfig, PolicyNet, check_precision
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
@@ -233,12 +234,11 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
         raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
     saved_config = type(config)(**json.loads((out / "config.json").read_text()))
     # A resumed run keeps its config; only its length and the machine settings may change.
-    changeable = ("total_steps", "threads", "precision", "checkpoint_minutes")
     differs = [f.name for f in dataclasses.fields(config)
-               if f.name not in changeable and getattr(saved_config, f.name) != getattr(config, f.name)]
+               if f.name not in RESUMABLE_SETTINGS and getattr(saved_config, f.name) != getattr(config, f.name)]
     if differs:
         warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
-    config = dataclasses.replace(saved_config, **{k: getattr(config, k) for k in changeable})
+    config = dataclasses.replace(saved_config, **{k: getattr(config, k) for k in RESUMABLE_SETTINGS})
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
     return config, torch.load(out / RESUME_FILE, weights_only=True)
 
@@ -271,7 +271,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type[BaselineConf
             continue
         own = set(field_docs(klass)) - done
         add_dataclass_arguments(parser, klass, skip=[f.name for f in dataclasses.fields(klass) if f.name not in own],
-                                defaults=defaults)
+                                defaults=defaults, unset=RESUMABLE_SETTINGS)
         done |= own
     parser.add_argument("--steps", dest="total_steps", type=float, default=argparse.SUPPRESS,
                         help="alias of --total-steps")
@@ -282,8 +282,12 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type[BaselineConf
 
 
 def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
+    """The config the command line asks for; on ``--resume`` the run's own length and machine
+    settings stand in for the options not given."""
     names = {f.name for f in dataclasses.fields(cls)}
     values = {k: v for k, v in vars(args).items() if k in names}
+    if getattr(args, "resume", False):
+        values = {**saved_settings(args.out), **values}
     if "total_steps" in values:
         values["total_steps"] = int(values["total_steps"])
     return cls(**values)

@@ -179,6 +179,23 @@ def algorithm_defaults(algorithm: str) -> dict[str, Any]:
     return {"algorithm": "e3t"}
 
 
+RESUMABLE_SETTINGS = ("total_steps", "threads", "precision", "checkpoint_minutes")
+"""What a resumed run may change: its length and the machine settings. The rest of its config is kept."""
+
+
+def saved_settings(out: Path) -> dict[str, Any]:
+    """The resumable settings of the run in ``out`` (empty if it has no config.json).
+
+    The command line starts a ``--resume`` from these, so an option left out keeps the run's value
+    (its precision, its length) instead of falling back to the default.
+    """
+    path = Path(out) / "config.json"
+    if not path.is_file():
+        return {}
+    saved = json.loads(path.read_text())
+    return {k: saved[k] for k in RESUMABLE_SETTINGS if k in saved}
+
+
 class RunFolderError(RuntimeError):
     """The run folder cannot be used as asked (exists without --resume, or has nothing to resume)."""
 
@@ -504,12 +521,11 @@ def _open_run(config: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig
         raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
     saved = TrainConfig(**json.loads((out / "config.json").read_text()))
     # A resumed run keeps its config; only its length and the machine settings may change.
-    changeable = ("total_steps", "threads", "precision", "checkpoint_minutes")
     differs = [f.name for f in dataclasses.fields(TrainConfig)
-               if f.name not in changeable and getattr(saved, f.name) != getattr(config, f.name)]
+               if f.name not in RESUMABLE_SETTINGS and getattr(saved, f.name) != getattr(config, f.name)]
     if differs:
         warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
-    config = dataclasses.replace(saved, **{k: getattr(config, k) for k in changeable})
+    config = dataclasses.replace(saved, **{k: getattr(config, k) for k in RESUMABLE_SETTINGS})
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
     state = torch.load(out / RESUME_FILE, weights_only=True)
     return config, state

@@ -316,3 +316,30 @@ def test_the_entropy_coefficient_anneals_linearly_to_zero_when_asked(tmp_path):
     annealed = [r["charts/ent_coef"] for r in read_metrics(tmp_path / "anneal" / "metrics.csv")]
     assert annealed == pytest.approx([0.01, 0.01 * 2 / 3, 0.01 / 3])  # at steps 0, 80, 160 of 240
     assert [r["charts/ent_coef"] for r in read_metrics(tmp_path / "constant" / "metrics.csv")] == [0.01] * 3
+
+
+@pytest.mark.parametrize("algorithm", ["sp", "mep"])
+def test_a_resume_keeps_the_runs_precision_and_length_unless_the_command_line_gives_them(tmp_path, algorithm):
+    import json
+
+    from agents.__main__ import main
+
+    out = tmp_path / "run"
+    common = ["train", algorithm, "--layout", "tiny", "--layout-grid", TINY_GRID, "--horizon", "30", "--num-envs",
+              "4", "--num-steps", "20", "--epochs", "1", "--minibatches", "2", "--no-progress"]
+    if algorithm == "mep":
+        common += ["--population", "2"]
+    argv = [*common, "--out", str(out)]
+    assert main([*argv, "--steps", "80", "--precision", "bfloat16", "--checkpoint-minutes", "2"]) == 0
+
+    def saved() -> dict:
+        return json.loads((out / "config.json").read_text())
+
+    assert main([*argv, "--resume", "--steps", "160"]) == 0  # longer; precision not given
+    assert (saved()["total_steps"], saved()["precision"], saved()["checkpoint_minutes"]) == (160, "bfloat16", 2.0)
+    assert main([*argv, "--resume", "--precision", "float32"]) == 0  # length not given: stays 160
+    assert (saved()["total_steps"], saved()["precision"]) == (160, "float32")
+    fresh = tmp_path / "fresh"  # a new run without the options gets the defaults
+    assert main([*common, "--out", str(fresh), "--steps", "80"]) == 0
+    config = json.loads((fresh / "config.json").read_text())
+    assert (config["precision"], config["checkpoint_minutes"]) == ("float32", 5.0)
