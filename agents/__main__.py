@@ -115,10 +115,11 @@ def dataclass_from_args(cls: type, args: argparse.Namespace, base: dict[str, Any
 
 def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None]:
     def configure(parser: argparse.ArgumentParser) -> None:
-        from agents.e3t import RESUMABLE_SETTINGS, TrainConfig, algorithm_defaults
+        from agents.e3t import TrainConfig, algorithm_defaults
+        from agents.run_folder import resumable
 
         add_dataclass_arguments(parser, TrainConfig, skip=("algorithm",),
-                                defaults=algorithm_defaults(algorithm), unset=RESUMABLE_SETTINGS)
+                                defaults=algorithm_defaults(algorithm), unset=resumable(TrainConfig))
         parser.add_argument("--steps", dest="total_steps", type=_parse_number(int), default=argparse.SUPPRESS,
                             help="alias of --total-steps")
         parser.add_argument("--out", type=Path, required=True,
@@ -132,9 +133,10 @@ def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None
 
 def _run_train(algorithm: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        from agents.e3t import RunFolderError, TrainConfig, saved_settings, train
+        from agents.e3t import TrainConfig, train
+        from agents.run_folder import RunFolderError, saved_settings
 
-        kept = saved_settings(args.out) if args.resume else {}  # an option left out keeps the run's value
+        kept = saved_settings(args.out, TrainConfig) if args.resume else {}  # an option left out keeps the run's value
         config = dataclasses.replace(dataclass_from_args(TrainConfig, args, kept), algorithm=algorithm)
         try:
             result = train(config, out=args.out, resume=args.resume, progress=not args.no_progress)

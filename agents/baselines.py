@@ -15,11 +15,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,14 +27,13 @@ import torch
 from torch import nn
 
 from agents.checkpoint import CheckpointError, CheckpointHeader, load_checkpoint, save_checkpoint
-from agents.e3t import RESUMABLE_SETTINGS, saved_settings
 from agents.e3t import TrainConfig as _E3T_DEFAULTS  # one source of truth for the shared PPO settings
-from agents.networks import NetworkConfig, PolicyNet, check_precision
+from agents.networks import NetworkConfig, PolicyNet
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
 from agents.overcooked.layouts import Layout, load_layout, parse_grid
 from agents.ppo import minibatch_indices, normalize, ppo_policy_loss, ppo_value_loss
+from agents.run_folder import RunFolderError, resumable, saved_settings
 
-RESUME_FILE = "resume.pt"
 CHECKPOINT_FILE = "checkpoint.safetensors"
 FINAL_FILE = "final.safetensors"
 MUTABLE_HYPERS = ("lr", "ent_coef", "clip", "gae_lambda", "vf_coef")
@@ -112,10 +109,6 @@ class BaselineConfig:
 
 
 C = TypeVar("C", bound=BaselineConfig)
-
-
-class RunFolderError(RuntimeError):
-    """The run folder cannot be used as asked (exists without --resume, or has nothing to resume)."""
 
 
 def make_layout(config: BaselineConfig) -> Layout:
@@ -221,34 +214,6 @@ def load_plain_net(path: Path, *, layout: str | None = None) -> PolicyNet:
 # Run folders, metrics, progress.
 
 
-def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | None]:
-    """The config to run with and the saved training state (None for a fresh run)."""
-    check_precision(config.precision)
-    if not resume:
-        if out.exists() and any(out.iterdir()):
-            raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
-        return config, None
-    if not (out / RESUME_FILE).is_file():
-        raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
-    saved_config = type(config)(**json.loads((out / "config.json").read_text()))
-    # A resumed run keeps its config; only its length and the machine settings may change.
-    differs = [f.name for f in dataclasses.fields(config)
-               if f.name not in RESUMABLE_SETTINGS and getattr(saved_config, f.name) != getattr(config, f.name)]
-    if differs:
-        warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
-    config = dataclasses.replace(saved_config, **{k: getattr(config, k) for k in RESUMABLE_SETTINGS})
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
-    return config, torch.load(out / RESUME_FILE, weights_only=True)
-
-
-def save_resume(out: Path, payload: dict[str, Any]) -> None:
-    tmp = out / (RESUME_FILE + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(out / RESUME_FILE)
-
-
 def progress_bar(*, total: int, initial: int, desc: str) -> Any:
     from tqdm import tqdm
 
@@ -271,7 +236,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type[BaselineConf
             continue
         own = set(field_docs(klass)) - done
         add_dataclass_arguments(parser, klass, skip=[f.name for f in dataclasses.fields(klass) if f.name not in own],
-                                defaults=defaults, unset=RESUMABLE_SETTINGS)
+                                defaults=defaults, unset=resumable(cls))
         done |= own
     parser.add_argument("--steps", dest="total_steps", type=float, default=argparse.SUPPRESS,
                         help="alias of --total-steps")
@@ -287,7 +252,7 @@ def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
     names = {f.name for f in dataclasses.fields(cls)}
     values = {k: v for k, v in vars(args).items() if k in names}
     if getattr(args, "resume", False):
-        values = {**saved_settings(args.out), **values}
+        values = {**saved_settings(args.out, cls), **values}
     if "total_steps" in values:
         values["total_steps"] = int(values["total_steps"])
     return cls(**values)

@@ -73,8 +73,9 @@ from agents.ppo import (
     soft_update,
     step_with_partner,
 )
+from agents.run_folder import RESUME_FILE, open_run
+from agents.run_folder import save_resume as write_resume
 
-RESUME_FILE = "resume.pt"
 CHECKPOINT_FILE = "checkpoint.safetensors"
 FINAL_FILE = "final.safetensors"
 ALGORITHMS = ("e3t", "sp")
@@ -177,27 +178,6 @@ def algorithm_defaults(algorithm: str) -> dict[str, Any]:
     if algorithm == "sp":
         return {"algorithm": "sp", "eps": 0.0, "use_predictor": False, "partner_tau": 1.0}
     return {"algorithm": "e3t"}
-
-
-RESUMABLE_SETTINGS = ("total_steps", "threads", "precision", "checkpoint_minutes")
-"""What a resumed run may change: its length and the machine settings. The rest of its config is kept."""
-
-
-def saved_settings(out: Path) -> dict[str, Any]:
-    """The resumable settings of the run in ``out`` (empty if it has no config.json).
-
-    The command line starts a ``--resume`` from these, so an option left out keeps the run's value
-    (its precision, its length) instead of falling back to the default.
-    """
-    path = Path(out) / "config.json"
-    if not path.is_file():
-        return {}
-    saved = json.loads(path.read_text())
-    return {k: saved[k] for k in RESUMABLE_SETTINGS if k in saved}
-
-
-class RunFolderError(RuntimeError):
-    """The run folder cannot be used as asked (exists without --resume, or has nothing to resume)."""
 
 
 @dataclass
@@ -509,28 +489,6 @@ def _jsonable(v: Any) -> Any:
 # Training.
 
 
-def _open_run(config: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, dict[str, Any] | None]:
-    """The config to run with and the saved training state (None for a fresh run)."""
-    if not resume:
-        if out.exists() and any(out.iterdir()):
-            raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
-        return config, None
-    if not (out / RESUME_FILE).is_file():
-        raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
-    saved = TrainConfig(**json.loads((out / "config.json").read_text()))
-    # A resumed run keeps its config; only its length and the machine settings may change.
-    differs = [f.name for f in dataclasses.fields(TrainConfig)
-               if f.name not in RESUMABLE_SETTINGS and getattr(saved, f.name) != getattr(config, f.name)]
-    if differs:
-        warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
-    config = dataclasses.replace(saved, **{k: getattr(config, k) for k in RESUMABLE_SETTINGS})
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
-    state = torch.load(out / RESUME_FILE, weights_only=True)
-    return config, state
-
-
 def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progress: bool = True,
           max_updates: int | None = None) -> TrainResult:
     """Train (or resume) a run into ``out``; ``max_updates`` stops early after that many updates
@@ -539,7 +497,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {config.algorithm!r}; known: {', '.join(ALGORITHMS)}")
     check_precision(config.precision)
-    config, saved = _open_run(config, out, resume)
+    config, saved = open_run(config, out, resume)
     torch.set_num_threads(config.threads)
 
     # --- environment ---------------------------------------------------------------------------
@@ -612,9 +570,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
         if predictor is not None and pred_optimizer is not None:
             payload["predictor"] = predictor.state_dict()
             payload["pred_optimizer"] = pred_optimizer.state_dict()
-        tmp = out / (RESUME_FILE + ".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(out / RESUME_FILE)
+        write_resume(out, payload)
 
     # The metrics of the last update logged (a resumed run that is already complete has no new ones).
     metrics: dict[str, float] = read_metrics(metrics_path)[-1] if saved is not None and metrics_path.exists() else {}

@@ -28,13 +28,13 @@ from agents.baselines import (
     RunResult,
     add_config_arguments,
     load_plain_net,
-    open_run,
     run_train_command,
 )
 from agents.mep import POPULATION_FILE, pool_paths, train_population_stage
 from agents.partner_pool import train_against_pool
 from agents.population_loop import POOL_DIR
 from agents.population_loop import STAGE as POPULATION_STAGE
+from agents.run_folder import open_run
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,9 @@ sampling: probability proportional to rank(1 / mean return with that partner)^al
 
 Run folder: ``config.json``, ``population_metrics.csv`` and ``pool/`` (stage 1), ``metrics.csv``,
 ``checkpoint.safetensors`` and ``final.safetensors`` (the ego, stage 2), ``resume.pt`` (either
-stage, ``--resume`` continues where it stopped). Every step budget is per trained policy: the run
-costs about (population + 1) times one self-play run of ``total_steps``.
+stage, ``--resume`` continues where it stopped). ``total_steps`` is each member's budget and
+``ego_steps`` the ego's (by default the same), so the run costs about ``population`` self-play runs
+of ``total_steps`` plus one of ``ego_steps``.
 """
 
 from __future__ import annotations
@@ -23,19 +24,19 @@ import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from agents.baselines import (
     BaselineConfig,
     RunResult,
     add_config_arguments,
     load_plain_net,
-    open_run,
     run_train_command,
 )
 from agents.partner_pool import train_against_pool
 from agents.population_loop import STAGE as POPULATION_STAGE
 from agents.population_loop import snapshot_updates, train_population
+from agents.run_folder import RESUMABLE_SETTINGS, open_run
 
 POPULATION_FILE = "population.json"
 """Written when stage 1 is complete: its wall time and the snapshot files of the pool."""
@@ -51,6 +52,9 @@ class MEPConfig(BaselineConfig):
     (``python -m agents bench methods``); shared with other jobs, expect about 4 hours or more.
     ``--population 3 --steps 1e6`` is a 30-minute run.
     """
+
+    RESUMABLE: ClassVar[tuple[str, ...]] = (*RESUMABLE_SETTINGS, "ego_steps")
+    """A resume may also change the ego's length (to train a finished ego on, from its own state)."""
 
     algorithm: str = "mep"
     """Recorded in checkpoints."""
@@ -73,6 +77,16 @@ class MEPConfig(BaselineConfig):
     """Stage 2: exponent of the rank-based prioritised sampling (public MEP code: 3; 0 = uniform)."""
     return_window: int = 20
     """Stage 2: episodes per partner averaged into the return the sampling ranks by."""
+    ego_steps: int = 0
+    """Stage 2: environment steps of the ego (0 = ``total_steps``, as each member's).
+
+    The ego learns from a pool of many partners and needs more steps than a member: on
+    coordination_ring its score with H_proxy went from 59.2 at 5e6 to 78.0 at 1e7
+    (docs/results/mep_ego_steps.md), and the shipped sweep gives it 1e7."""
+
+    @property
+    def stage2_steps(self) -> int:
+        return self.ego_steps or self.total_steps
 
 
 def pool_paths(out: Path) -> list[Path]:
@@ -116,7 +130,8 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
                 return RunResult(checkpoint=None, metrics=histories["population"][-1], histories=histories, done=False)
     earlier = json.loads((out / POPULATION_FILE).read_text())["wall_s"]
     partners = [load_plain_net(p, layout=config.layout) for p in pool_paths(out)]
-    result = train_against_pool(config, out=out, partners=partners, alpha=config.alpha,
+    result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
+                                alpha=config.alpha,
                                 return_window=config.return_window, saved=saved, progress=progress,
                                 max_updates=max_updates, earlier_wall_s=earlier)
     histories["ego"] = result.history

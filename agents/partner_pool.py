@@ -29,7 +29,6 @@ from agents.baselines import (
     CHECKPOINT_FILE,
     FINAL_FILE,
     LOSS_NAMES,
-    RESUME_FILE,
     TIMING_PARTS,
     BaselineConfig,
     initial_hypers,
@@ -37,7 +36,6 @@ from agents.baselines import (
     plain_network_config,
     ppo_update,
     progress_bar,
-    save_resume,
     write_plain_checkpoint,
 )
 from agents.e3t import StopRequest, append_csv
@@ -53,6 +51,7 @@ from agents.ppo import (
     seed_everything,
     step_with_partner,
 )
+from agents.run_folder import RESUME_FILE, save_resume
 
 STAGE = "ego"
 
@@ -97,9 +96,11 @@ class EgoResult:
 
 
 def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[PolicyNet], alpha: float,
-                       return_window: int = 20, saved: dict[str, Any] | None = None, progress: bool = True,
-                       max_updates: int | None = None, earlier_wall_s: float = 0.0) -> EgoResult:
-    """Train (or continue, from ``saved``) the ego for ``config.num_updates`` updates against ``partners``.
+                       total_steps: int | None = None, return_window: int = 20, saved: dict[str, Any] | None = None,
+                       progress: bool = True, max_updates: int | None = None,
+                       earlier_wall_s: float = 0.0) -> EgoResult:
+    """Train (or continue, from ``saved``) the ego for ``total_steps`` (default ``config.total_steps``)
+    against ``partners``; a finished ego given more steps trains on from its saved state.
 
     ``earlier_wall_s`` (the training time of the stage that produced the pool) is added to the final
     checkpoint's ``wall_hours``, so that it reports the method's whole cost.
@@ -114,6 +115,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     engine = Engine(layout, rules=config.rules, horizon=config.horizon)  # type: ignore[arg-type]
     encoder = LosslessEncoder(engine)
     n, t_len = config.num_envs, config.num_steps
+    num_updates = max(1, math.ceil((total_steps or config.total_steps) / config.batch_size))
     env_ids = np.arange(n)
     seats = env_ids % 2  # the ego's player index in each environment: both seats are trained
 
@@ -152,7 +154,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     start = time.perf_counter()
     last_save = start
     history: list[dict[str, float]] = []
-    bar = (progress_bar(total=config.num_updates * config.batch_size, initial=update * config.batch_size,
+    bar = (progress_bar(total=num_updates * config.batch_size, initial=update * config.batch_size,
                         desc=f"{config.algorithm} ego {config.layout} s{config.seed}") if progress else None)
 
     def save() -> None:
@@ -161,14 +163,14 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
             "generator": generator.get_state(), "tracker": tracker.state_dict(),
             "engine_state": [torch.from_numpy(a.copy()) for a in state.arrays()],
             "partner": torch.from_numpy(partner.copy()), "ep_sparse": torch.from_numpy(ep_sparse),
-            "ep_shaped": torch.from_numpy(ep_shaped), "update": update, "done": update >= config.num_updates,
+            "ep_shaped": torch.from_numpy(ep_shaped), "update": update, "done": update >= num_updates,
             "wall": wall_before + time.perf_counter() - start,
         })
 
     metrics: dict[str, float] = {}
     updates_this_call = 0
     stop = StopRequest()  # SIGTERM / Ctrl-C: finish the current update, save, and return (resumable)
-    while (update < config.num_updates and (max_updates is None or updates_this_call < max_updates)
+    while (update < num_updates and (max_updates is None or updates_this_call < max_updates)
            and not stop.requested):
         t_update = time.perf_counter()
         timing = dict.fromkeys(TIMING_PARTS, 0.0)
@@ -265,7 +267,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     stop.restore()
     if bar is not None:
         bar.close()
-    done = update >= config.num_updates
+    done = update >= num_updates
     if done and updates_this_call == 0 and (out / FINAL_FILE).is_file():  # resumed a finished run
         return EgoResult(checkpoint=out / FINAL_FILE, metrics=metrics, history=history, done=True)
     save()

@@ -31,11 +31,11 @@ from agents.baselines import (
     BaselineConfig,
     RunResult,
     add_config_arguments,
-    open_run,
     run_train_command,
     write_plain_checkpoint,
 )
 from agents.population_loop import Population, train_population
+from agents.run_folder import open_run
 
 MEMBERS_DIR = "members"
 PBT_METRICS = ("pbt/replaced", "pbt/source", "pbt/worst_fitness", "pbt/best_fitness")

@@ -34,7 +34,6 @@ import torch
 
 from agents.baselines import (
     LOSS_NAMES,
-    RESUME_FILE,
     TIMING_PARTS,
     BaselineConfig,
     initial_hypers,
@@ -42,7 +41,6 @@ from agents.baselines import (
     plain_network_config,
     ppo_update,
     progress_bar,
-    save_resume,
     write_plain_checkpoint,
 )
 from agents.e3t import StopRequest, append_csv
@@ -58,6 +56,7 @@ from agents.ppo import (
     seed_everything,
     step_with_partner,
 )
+from agents.run_folder import RESUME_FILE, save_resume
 
 STAGE = "population"
 POOL_DIR = "pool"

@@ -8,7 +8,6 @@ from safetensors.torch import load_file
 
 from agents.e3t import (
     E3TPolicy,
-    RunFolderError,
     TrainConfig,
     algorithm_defaults,
     append_csv,
@@ -20,6 +19,7 @@ from agents.e3t import (
 from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet
 from agents.overcooked import Engine, LosslessEncoder, parse_grid
 from agents.ppo import categorical_sample
+from agents.run_folder import RunFolderError
 from tests.agents.conftest import TINY_GRID
 
 

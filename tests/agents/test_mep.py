@@ -9,6 +9,7 @@ from safetensors.torch import load_file
 
 import agents
 from agents.__main__ import main
+from agents.checkpoint import read_header
 from agents.e3t import read_metrics
 from agents.mep import MEPConfig, train
 from agents.networks import NetworkConfig, PolicyNet
@@ -121,6 +122,28 @@ def test_resumed_mep_run_equals_an_uninterrupted_one(tmp_path):
         torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
     again = train(config, out=tmp_path / "split", resume=True, progress=False)  # a finished run resumes to nothing
     assert again.done and again.checkpoint == resumed.checkpoint and not again.histories["ego"]
+
+
+def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_without_stage_one(tmp_path):
+    import json
+
+    # Members get 160 steps (2 updates) each; the ego gets 240 from the start, or 80 and then 160 more.
+    assert main(_tiny_args(tmp_path / "long", "--ego-steps", "240")) == 0
+    assert main(_tiny_args(tmp_path / "short", "--ego-steps", "80")) == 0
+    short = tmp_path / "short"
+    assert len(read_metrics(short / "population_metrics.csv")) == 2 and len(read_metrics(short / "metrics.csv")) == 1
+    assert read_header(short / "final.safetensors").steps == 80
+
+    assert main([*_tiny_args(short), "--resume", "--ego-steps", "240"]) == 0
+    assert len(read_metrics(short / "population_metrics.csv")) == 2  # stage 1 was not trained again
+    assert len(read_metrics(short / "metrics.csv")) == 3
+    assert json.loads((short / "config.json").read_text())["ego_steps"] == 240
+    assert read_header(short / "final.safetensors").steps == 240
+    a, b = load_file(str(tmp_path / "long" / "final.safetensors")), load_file(str(short / "final.safetensors"))
+    for key in a:  # trained on from its own state: the same ego as one given 240 steps from the start
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+    assert main([*_tiny_args(short), "--resume"]) == 0  # --ego-steps not given: the run keeps its 240
+    assert len(read_metrics(short / "metrics.csv")) == 3
 
 
 def test_the_precision_reaches_both_stages(tmp_path):

@@ -1,0 +1,83 @@
+"""A training run's folder: starting it, resuming it, and which settings a resume may change.
+
+Every training entry point (``train e3t|sp|mep|fcp|pbt``) writes ``config.json`` when it starts and
+``resume.pt`` as it goes. A resumed run keeps its saved config, except for the settings its config
+class lists in ``RESUMABLE`` (its length and the machine settings): those come from the command
+line, and an option the command line leaves out keeps the run's saved value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+from typing import Any, TypeVar
+
+import torch
+
+from agents.networks import check_precision
+
+RESUME_FILE = "resume.pt"
+CONFIG_FILE = "config.json"
+RESUMABLE_SETTINGS = ("total_steps", "threads", "precision", "checkpoint_minutes")
+"""What every resumed run may change: its length and the machine settings. The rest of its config is kept."""
+
+C = TypeVar("C")
+
+
+class RunFolderError(RuntimeError):
+    """The run folder cannot be used as asked (exists without --resume, or has nothing to resume)."""
+
+
+def resumable(cls: type) -> tuple[str, ...]:
+    """The settings a resumed run of config class ``cls`` may change (``cls.RESUMABLE``, else the common ones)."""
+    return tuple(getattr(cls, "RESUMABLE", RESUMABLE_SETTINGS))
+
+
+def saved_settings(out: Path, cls: type) -> dict[str, Any]:
+    """The resumable settings of the run in ``out`` (empty if it has no config.json).
+
+    The command line starts a ``--resume`` from these, so an option left out keeps the run's value
+    (its precision, its length) instead of falling back to the default.
+    """
+    path = Path(out) / CONFIG_FILE
+    if not path.is_file():
+        return {}
+    saved = json.loads(path.read_text())
+    return {k: saved[k] for k in resumable(cls) if k in saved}
+
+
+def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | None]:
+    """The config to run with and the saved training state (None for a fresh run).
+
+    A fresh run refuses a folder that holds anything; a resume needs ``resume.pt`` and warns about
+    every setting it ignores because the run's saved value stands.
+    """
+    assert dataclasses.is_dataclass(config) and not isinstance(config, type)
+    check_precision(config.precision)  # type: ignore[attr-defined]
+    cls = type(config)
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=2))
+        return config, None
+    if not (out / RESUME_FILE).is_file():
+        raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
+    saved_config = cls(**json.loads((out / CONFIG_FILE).read_text()))
+    changeable = resumable(cls)
+    differs = [f.name for f in dataclasses.fields(config)
+               if f.name not in changeable and getattr(saved_config, f.name) != getattr(config, f.name)]
+    if differs:
+        warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
+    config = dataclasses.replace(saved_config, **{k: getattr(config, k) for k in changeable})
+    (out / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=2))
+    return config, torch.load(out / RESUME_FILE, weights_only=True)
+
+
+def save_resume(out: Path, payload: dict[str, Any]) -> None:
+    """Write ``resume.pt`` atomically: a kill mid-write leaves the previous one intact."""
+    tmp = out / (RESUME_FILE + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(out / RESUME_FILE)
