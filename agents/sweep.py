@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.checkpoint import CheckpointError, read_header
 from agents.networks import check_precision
 from agents.overcooked.layouts import PAPER_LAYOUTS, available_layouts
 
@@ -299,6 +300,29 @@ def shipped_state(run: Run, config: SweepConfig, retrain: Sequence[str] = ()) ->
     return None
 
 
+def planned_steps(run: Run) -> int:
+    """The steps the plan gives the policy a run ships: ``--ego-steps`` where given (MEP's ego), else ``--steps``."""
+    value = dict(zip(run.argv, run.argv[1:], strict=False))  # each flag's value (the last one given wins)
+    ego = int(float(value.get("--ego-steps", 0)))
+    return ego or int(float(value["--steps"]))
+
+
+def shipped_short_of_plan(run: Run, config: SweepConfig) -> int | None:
+    """The steps of a run's shipped checkpoint when they fall short of what the plan now gives it, else None.
+
+    A shipped run counts as finished even then (retraining is asked for explicitly, ``--retrain``);
+    the sweep says so, so that a longer plan does not leave older agents short without a word.
+    """
+    path = config.shipped / f"{run.name}.safetensors"
+    if not path.is_file():
+        return None
+    try:
+        steps = read_header(path).steps
+    except CheckpointError:
+        return None
+    return steps if steps < planned_steps(run) else None
+
+
 def set_aside_for_retrain(runs: list[Run], retrain: Sequence[str]) -> list[Path]:
     """Move the folders of finished runs that match ``retrain`` to ``<folder>.before-retrain[-N]``
     (kept, not deleted), so those runs start anew; returns where they went."""
@@ -426,6 +450,11 @@ def run(args: argparse.Namespace) -> int:
         if status == "finished" and matches(r, args.retrain):  # its folder is set aside when the sweep runs
             status = "retrain"
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
+    short = {r.name: (steps, planned_steps(r)) for r in runs
+             if not matches(r, args.retrain) and (steps := shipped_short_of_plan(r, config)) is not None}
+    for name, (steps, planned) in short.items():
+        print(f"short     {name}: shipped with {steps:,} steps, the plan gives {planned:,}; it counts as finished "
+              f"(--retrain '{name}', or train it on from its run folder with --resume)")
     if args.dry_run:
         return 0
 

@@ -301,3 +301,26 @@ def test_a_run_another_sweep_finished_meanwhile_is_not_trained_again(tmp_path, m
     run.folder.mkdir(parents=True)
     (run.folder / FINAL_FILE).write_bytes(b"done")
     assert sweep.run_locked(run) == 0
+
+
+def test_the_plan_says_which_shipped_runs_fall_short_of_its_steps(tmp_path, capsys):
+    import torch
+
+    from agents.__main__ import main
+    from agents.checkpoint import CheckpointHeader, save_checkpoint
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\nlayouts = ["cramped_room"]\n'
+                    'seeds = [0, 1]\nsteps = 1e5\n[[methods]]\nname = "mep"\nargs = ["--ego-steps", "2e5"]\n'
+                    '[[methods]]\nname = "sp"\n')
+    shipped = {"mep_cramped_room_s0": 100_800, "mep_cramped_room_s1": 201_600, "sp_cramped_room_s0": 100_800}
+    for name, steps in shipped.items():
+        save_checkpoint(tmp_path / "shipped" / f"{name}.safetensors", tensors={"w": torch.zeros(1)},
+                        header=CheckpointHeader(algorithm=name[:3], layout="cramped_room", encoding="lossless-v1",
+                                                network={}, steps=steps))
+    assert main(["sweep", str(path), "--dry-run"]) == 0
+    short = [line for line in capsys.readouterr().out.splitlines() if line.startswith("short")]
+    # the first MEP ego has the members' 1e5 steps, not the plan's 2e5; self-play's 1e5 is its plan
+    assert len(short) == 1 and "mep_cramped_room_s0: shipped with 100,800 steps, the plan gives 200,000" in short[0]
+    assert main(["sweep", str(path), "--dry-run", "--retrain", "mep_cramped_room_s0"]) == 0
+    assert not [line for line in capsys.readouterr().out.splitlines() if line.startswith("short")]
