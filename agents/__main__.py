@@ -315,18 +315,29 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    # The longest registered word sequence that prefixes argv selects the command.
+def find_command(argv: Sequence[str]) -> tuple[str, ...] | None:
+    """The longest registered word sequence that prefixes ``argv`` (None if none does)."""
     matches = [words for words in COMMANDS if tuple(argv[:len(words)]) == words]
-    if not matches:
-        print(_usage(), file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
-        return 0 if not argv or argv[0] in ("-h", "--help") else 2
-    words = max(matches, key=len)
+    return max(matches, key=len) if matches else None
+
+
+def parse_command(argv: Sequence[str]) -> tuple[Command, argparse.ArgumentParser, argparse.Namespace]:
+    """The command ``argv`` names, its parser and its parsed options (argparse exits on bad options)."""
+    words = find_command(argv)
+    if words is None:
+        raise ValueError(f"no command: {' '.join(argv)}")
     command = COMMANDS[words]
     parser = argparse.ArgumentParser(prog="python -m agents " + " ".join(words), description=command.help)
     command.configure(parser)
-    args = parser.parse_args(argv[len(words):])
+    return command, parser, parser.parse_args(list(argv[len(words):]))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if find_command(argv) is None:
+        print(_usage(), file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+        return 0 if not argv or argv[0] in ("-h", "--help") else 2
+    command, _, args = parse_command(argv)
     return command.run(args)
 
 

@@ -35,7 +35,7 @@ from agents.baselines import (
 )
 from agents.partner_pool import train_against_pool
 from agents.population_loop import STAGE as POPULATION_STAGE
-from agents.population_loop import snapshot_updates, train_population
+from agents.population_loop import snapshot_path, snapshot_updates, train_population
 from agents.run_folder import RESUMABLE_SETTINGS, open_run
 
 POPULATION_FILE = "population.json"
@@ -72,11 +72,19 @@ class MEPConfig(BaselineConfig):
     The initial weights are in by default (as the init/mid/final pools of the public MEP and HSP
     code): without an unskilled partner the ego learns to leave the serving to its partner. On
     asymmetric_advantages, 0.33,0.67,1 gave an ego that never served from seat 0; with 0
-    added it served there and scored 119.2 against 97.8 with H_proxy (docs/results/mep_pool_initial_weights.md)."""
+    added it served there and scored 119.2 against 97.8 with H_proxy (docs/results/mep_pool_initial_weights.md).
+    ``pool_initial_weights`` leaves them out of stage 2 where a layout needs it."""
     alpha: float = 3.0
     """Stage 2: exponent of the rank-based prioritised sampling (public MEP code: 3; 0 = uniform)."""
     return_window: int = 20
     """Stage 2: episodes per partner averaged into the return the sampling ranks by."""
+    pool_initial_weights: bool = True
+    """Stage 2: put the members' initial weights (the snapshots at 0) into the ego's pool.
+
+    Off on forced_coordination, where neither player can score alone: there an unskilled partner
+    scores 0 whatever the ego does, and prioritised sampling gave the five of them most of the
+    ego's games, so its training return stayed near 5 for 1e7 steps. Without them it rose from
+    the start (docs/results/mep_pool_initial_weights.md). Stage 1 saves the snapshots either way."""
     ego_steps: int = 0
     """Stage 2: environment steps of the ego (0 = ``total_steps``, as each member's).
 
@@ -93,6 +101,15 @@ def pool_paths(out: Path) -> list[Path]:
     """The snapshot files stage 1 left in the run folder, in the order it wrote them."""
     info = json.loads((out / POPULATION_FILE).read_text())
     return [out / p for p in info["snapshots"]]
+
+
+def ego_pool(out: Path, config: MEPConfig) -> list[Path]:
+    """The partners stage 2 trains against: stage 1's snapshots, less the initial weights unless asked for."""
+    paths = pool_paths(out)
+    if config.pool_initial_weights:
+        return paths
+    initial = {snapshot_path(out, k, 0) for k in range(config.population)}
+    return [p for p in paths if p not in initial]
 
 
 def train_population_stage(config: BaselineConfig, *, out: Path, population: int, entropy_coef: float,
@@ -129,7 +146,7 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
             if max_updates <= 0:
                 return RunResult(checkpoint=None, metrics=histories["population"][-1], histories=histories, done=False)
     earlier = json.loads((out / POPULATION_FILE).read_text())["wall_s"]
-    partners = [load_plain_net(p, layout=config.layout) for p in pool_paths(out)]
+    partners = [load_plain_net(p, layout=config.layout) for p in ego_pool(out, config)]
     result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
                                 alpha=config.alpha,
                                 return_window=config.return_window, saved=saved, progress=progress,

@@ -35,8 +35,10 @@ A config (TOML)::
     eps_by_layout = { forced_coordination = 0.0 }
 
     [[methods]]
-    name = "sp"
+    name = "mep"
     seeds = [0]                  # overrides the sweep's seeds for this method (optional)
+    args = ["--ego-steps", "1e7"]                                   # passed to every run (optional)
+    args_by_layout = { forced_coordination = ["--no-pool-initial-weights"] }   # and on these layouts
 
     [evaluate]                   # optional: evaluate the final checkpoints when all are done
     partners = ["h_proxy"]
@@ -75,6 +77,7 @@ class MethodSpec:
     eps: tuple[float | None, ...] = (None,)  # None: the method's own default
     eps_by_layout: dict[str, float] = field(default_factory=dict)  # overrides eps on these layouts
     extra_args: tuple[str, ...] = ()  # passed through to the training command
+    args_by_layout: dict[str, tuple[str, ...]] = field(default_factory=dict)  # passed on these layouts, after args
     seeds: tuple[int, ...] | None = None  # overrides the sweep's seeds for this method
 
 
@@ -164,12 +167,15 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
             raise SweepConfigError(f"{origin}: methods[{k}] has no name")
         eps = spec.get("eps", [None])
         eps = eps if isinstance(eps, list) else [eps]
-        for layout in spec.get("eps_by_layout", {}):
-            if layout not in known:
-                raise SweepConfigError(f"{origin}: methods[{k}].eps_by_layout: unknown layout {layout!r}")
+        for key in ("eps_by_layout", "args_by_layout"):
+            for layout in spec.get(key, {}):
+                if layout not in known:
+                    raise SweepConfigError(f"{origin}: methods[{k}].{key}: unknown layout {layout!r}")
         methods.append(MethodSpec(name=str(spec["name"]), eps=tuple(eps),
                                   eps_by_layout=dict(spec.get("eps_by_layout", {})),
                                   extra_args=tuple(str(a) for a in spec.get("args", [])),
+                                  args_by_layout={layout: tuple(str(a) for a in args)
+                                                  for layout, args in spec.get("args_by_layout", {}).items()},
                                   seeds=check_seeds(spec["seeds"], f"methods[{k}].seeds") if "seeds" in spec else None))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
@@ -199,7 +205,7 @@ def expand(config: SweepConfig) -> list[Run]:
                         argv += ["--precision", config.precision]
                     if eps is not None:
                         argv += ["--eps", f"{eps:g}"]
-                    argv += list(method.extra_args)
+                    argv += [*method.extra_args, *method.args_by_layout.get(layout, ())]
                     probe = Run(method.name, layout, seed, eps, Path(), ())
                     folder = config.out / probe.name
                     run = dataclasses.replace(probe, folder=folder, argv=(*argv, "--out", str(folder)))
@@ -307,20 +313,39 @@ def planned_steps(run: Run) -> int:
     return ego or int(float(value["--steps"]))
 
 
-def shipped_short_of_plan(run: Run, config: SweepConfig) -> int | None:
-    """The steps of a run's shipped checkpoint when they fall short of what the plan now gives it, else None.
+MACHINE_SETTINGS = ("threads", "precision", "checkpoint_minutes")
+"""Settings that change how fast a run trains, not what it learns: a shipped run may differ in them."""
+
+
+def differences_from_plan(run: Run, config: SweepConfig) -> list[str]:
+    """How a run's shipped checkpoint differs from what the plan now asks of it, one 'what: shipped, plan' each.
 
     A shipped run counts as finished even then (retraining is asked for explicitly, ``--retrain``);
-    the sweep says so, so that a longer plan does not leave older agents short without a word.
+    the sweep says so, so that a changed plan or default does not leave older agents behind without
+    a word. A setting the checkpoint does not record was added since, with a default that keeps the
+    old behaviour, so the run counts as having had that default.
     """
+    from agents.__main__ import parse_command
+
     path = config.shipped / f"{run.name}.safetensors"
     if not path.is_file():
-        return None
+        return []
     try:
-        steps = read_header(path).steps
+        header = read_header(path)
     except CheckpointError:
-        return None
-    return steps if steps < planned_steps(run) else None
+        return []
+    differs = []
+    if header.steps < planned_steps(run):
+        differs.append(f"steps {header.steps:,} < {planned_steps(run):,}")
+    _, parser, args = parse_command(run.argv)
+    for name, planned in sorted(vars(args).items()):
+        if name in MACHINE_SETTINGS or name == "ego_steps":
+            continue
+        default = parser.get_default(name)  # --out and the like: None; resumable settings: SUPPRESS
+        shipped = header.config.get(name, None if default == argparse.SUPPRESS else default)
+        if shipped is not None and shipped != planned:
+            differs.append(f"{name} {shipped!r}, plan {planned!r}")
+    return differs
 
 
 def set_aside_for_retrain(runs: list[Run], retrain: Sequence[str]) -> list[Path]:
@@ -450,11 +475,10 @@ def run(args: argparse.Namespace) -> int:
         if status == "finished" and matches(r, args.retrain):  # its folder is set aside when the sweep runs
             status = "retrain"
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
-    short = {r.name: (steps, planned_steps(r)) for r in runs
-             if not matches(r, args.retrain) and (steps := shipped_short_of_plan(r, config)) is not None}
-    for name, (steps, planned) in short.items():
-        print(f"short     {name}: shipped with {steps:,} steps, the plan gives {planned:,}; it counts as finished "
-              f"(--retrain '{name}', or train it on from its run folder with --resume)")
+    for r in runs:
+        if not matches(r, args.retrain) and (differs := differences_from_plan(r, config)):
+            print(f"behind    {r.name}: shipped with {'; '.join(differs)}. It counts as finished: "
+                  f"--retrain '{r.name}' (or, for more steps, --resume its run folder)")
     if args.dry_run:
         return 0
 

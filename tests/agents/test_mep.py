@@ -146,6 +146,19 @@ def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_wit
     assert len(read_metrics(short / "metrics.csv")) == 3
 
 
+def test_without_the_initial_weights_the_ego_trains_against_the_later_snapshots_only(tmp_path):
+    from agents.mep import ego_pool
+
+    run = tmp_path / "run"
+    assert main(_tiny_args(run, "--no-pool-initial-weights")) == 0
+    assert len(list((run / "pool").iterdir())) == 9  # stage 1 still saves every snapshot
+    config = MEPConfig(population=3, pool_initial_weights=False)
+    assert sorted(p.name for p in ego_pool(run, config)) == [
+        f"member{k}_u{u:05d}.safetensors" for k in range(3) for u in (1, 2)]
+    tracker = torch.load(run / "resume.pt", weights_only=True)["tracker"]
+    assert tracker["returns"].shape[0] == 6 and int(tracker["count"].sum()) > 0  # the ego played 6 partners
+
+
 def test_the_precision_reaches_both_stages(tmp_path):
     import dataclasses
 

@@ -303,7 +303,7 @@ def test_a_run_another_sweep_finished_meanwhile_is_not_trained_again(tmp_path, m
     assert sweep.run_locked(run) == 0
 
 
-def test_the_plan_says_which_shipped_runs_fall_short_of_its_steps(tmp_path, capsys):
+def test_the_plan_says_which_shipped_agents_it_has_left_behind(tmp_path, capsys):
     import torch
 
     from agents.__main__ import main
@@ -311,16 +311,37 @@ def test_the_plan_says_which_shipped_runs_fall_short_of_its_steps(tmp_path, caps
 
     path = tmp_path / "sweep.toml"
     path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\nlayouts = ["cramped_room"]\n'
-                    'seeds = [0, 1]\nsteps = 1e5\n[[methods]]\nname = "mep"\nargs = ["--ego-steps", "2e5"]\n'
-                    '[[methods]]\nname = "sp"\n')
-    shipped = {"mep_cramped_room_s0": 100_800, "mep_cramped_room_s1": 201_600, "sp_cramped_room_s0": 100_800}
-    for name, steps in shipped.items():
+                    'seeds = [0, 1, 2]\nsteps = 1e5\n[[methods]]\nname = "mep"\nargs = ["--ego-steps", "2e5"]\n'
+                    '[[methods]]\nname = "sp"\nseeds = [0]\n')
+    shipped = {  # (steps, recorded config): s0's ego is short, s1 matches, s2 predates a changed default
+        "mep_cramped_room_s0": (100_800, {"total_steps": 100_000}),
+        "mep_cramped_room_s1": (201_600, {"total_steps": 100_000, "threads": 2}),  # machine settings may differ
+        "mep_cramped_room_s2": (201_600, {"total_steps": 100_000, "snapshot_fractions": "0.33,0.67,1"}),
+        "sp_cramped_room_s0": (100_800, {"total_steps": 100_000}),
+    }
+    for name, (steps, config) in shipped.items():
         save_checkpoint(tmp_path / "shipped" / f"{name}.safetensors", tensors={"w": torch.zeros(1)},
                         header=CheckpointHeader(algorithm=name[:3], layout="cramped_room", encoding="lossless-v1",
-                                                network={}, steps=steps))
-    assert main(["sweep", str(path), "--dry-run"]) == 0
-    short = [line for line in capsys.readouterr().out.splitlines() if line.startswith("short")]
-    # the first MEP ego has the members' 1e5 steps, not the plan's 2e5; self-play's 1e5 is its plan
-    assert len(short) == 1 and "mep_cramped_room_s0: shipped with 100,800 steps, the plan gives 200,000" in short[0]
-    assert main(["sweep", str(path), "--dry-run", "--retrain", "mep_cramped_room_s0"]) == 0
-    assert not [line for line in capsys.readouterr().out.splitlines() if line.startswith("short")]
+                                                network={}, steps=steps, config={"seed": int(name[-1]), **config}))
+
+    def behind(*extra: str) -> list[str]:
+        assert main(["sweep", str(path), "--dry-run", *extra]) == 0
+        return [line for line in capsys.readouterr().out.splitlines() if line.startswith("behind")]
+
+    lines = behind()
+    assert len(lines) == 2
+    assert "mep_cramped_room_s0: shipped with steps 100,800 < 200,000." in lines[0]
+    assert "mep_cramped_room_s2: shipped with snapshot_fractions '0.33,0.67,1', plan '0,0.33,0.67,1'" in lines[1]
+    assert len(behind("--retrain", "mep_cramped_room_s0")) == 1
+
+
+def test_args_by_layout_reach_only_the_runs_on_that_layout(tmp_path):
+    config = _config(tmp_path, methods=[{"name": "mep", "args": ["--ego-steps", "2e5"],
+                                         "args_by_layout": {"forced_coordination": ["--no-pool-initial-weights"]}}],
+                     seeds=[0])
+    argv = {run.layout: run.argv for run in expand(config)}
+    assert "--no-pool-initial-weights" in argv["forced_coordination"]
+    assert "--no-pool-initial-weights" not in argv["cramped_room"]
+    assert all("--ego-steps" in a for a in argv.values())
+    with pytest.raises(SweepConfigError, match="args_by_layout: unknown layout 'nowhere'"):
+        _config(tmp_path, methods=[{"name": "mep", "args_by_layout": {"nowhere": ["--x"]}}])
