@@ -148,9 +148,8 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
     earlier = json.loads((out / POPULATION_FILE).read_text())["wall_s"]
     partners = [load_plain_net(p, layout=config.layout) for p in ego_pool(out, config)]
     result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
-                                alpha=config.alpha,
-                                return_window=config.return_window, saved=saved, progress=progress,
-                                max_updates=max_updates, earlier_wall_s=earlier)
+                                alpha=config.alpha, return_window=config.return_window, saved=saved,
+                                progress=progress, max_updates=max_updates, earlier_wall_s=earlier)
     histories["ego"] = result.history
     return RunResult(checkpoint=result.checkpoint, metrics=result.metrics, histories=histories, done=result.done)
 

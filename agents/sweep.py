@@ -306,13 +306,6 @@ def shipped_state(run: Run, config: SweepConfig, retrain: Sequence[str] = ()) ->
     return None
 
 
-def planned_steps(run: Run) -> int:
-    """The steps the plan gives the policy a run ships: ``--ego-steps`` where given (MEP's ego), else ``--steps``."""
-    value = dict(zip(run.argv, run.argv[1:], strict=False))  # each flag's value (the last one given wins)
-    ego = int(float(value.get("--ego-steps", 0)))
-    return ego or int(float(value["--steps"]))
-
-
 MACHINE_SETTINGS = ("threads", "precision", "checkpoint_minutes")
 """Settings that change how fast a run trains, not what it learns: a shipped run may differ in them."""
 
@@ -334,10 +327,9 @@ def differences_from_plan(run: Run, config: SweepConfig) -> list[str]:
         header = read_header(path)
     except CheckpointError:
         return []
-    differs = []
-    if header.steps < planned_steps(run):
-        differs.append(f"steps {header.steps:,} < {planned_steps(run):,}")
     _, parser, args = parse_command(run.argv)
+    planned_steps = int(getattr(args, "ego_steps", 0) or args.total_steps)  # MEP's ego, else the one policy
+    differs = [f"steps {header.steps:,} < {planned_steps:,}"] if header.steps < planned_steps else []
     for name, planned in sorted(vars(args).items()):
         if name in MACHINE_SETTINGS or name == "ego_steps":
             continue
