@@ -51,7 +51,6 @@ from agents.networks import (
     NetworkConfig,
     PartnerPredictor,
     PolicyNet,
-    check_precision,
     history_valid,
     set_precision,
     window_pairs,
@@ -496,7 +495,6 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     out = Path(out)
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {config.algorithm!r}; known: {', '.join(ALGORITHMS)}")
-    check_precision(config.precision)
     config, saved = open_run(config, out, resume)
     torch.set_num_threads(config.threads)
 
