@@ -8,7 +8,8 @@ CPU-time figure is what an idle core would give). The projection is for the same
 environment steps per trained policy:
 
 - SP, E3T: ``budget / rate``;
-- MEP: ``population * budget / rate(stage 1) + budget / rate(stage 2)``;
+- MEP: ``population * budget / rate(stage 1) + ego_budget / rate(stage 2)`` (``ego_budget`` defaults to
+  ``budget``, the equal budget Table 2 compares at; the shipped plan gives MEP's ego 1e7);
 - FCP: ``population * budget / rate(self-play seeds) + budget / rate(best response)``;
 - PBT: ``population * budget / rate``.
 """
@@ -40,9 +41,12 @@ class StageRate:
     """Environment steps per CPU second of this process (what an idle core would give; robust to a shared machine)."""
     policies: int
     """Policies trained with ``budget`` steps each in this stage."""
+    budget: float | None = None
+    """Env steps per policy in this stage when it has its own (MEP's ego), else the projection's budget."""
 
     def hours(self, budget: float, *, cpu: bool = False) -> float:
-        return self.policies * budget / (self.steps_per_cpu_s if cpu else self.steps_per_s) / 3600.0
+        steps = budget if self.budget is None else self.budget
+        return self.policies * steps / (self.steps_per_cpu_s if cpu else self.steps_per_s) / 3600.0
 
 
 def _timed(call: Callable[[], Any]) -> tuple[Any, float]:
@@ -54,7 +58,7 @@ def _timed(call: Callable[[], Any]) -> tuple[Any, float]:
 
 def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: int = 1, num_envs: int = 30,
                   num_steps: int = 400, epochs: int = 8, minibatches: int = 6, population: int = 5,
-                  budget: float = 5e6, methods: Sequence[str] = METHODS,
+                  budget: float = 5e6, ego_budget: float | None = None, methods: Sequence[str] = METHODS,
                   precision: str = "float32") -> list[StageRate]:
     """Time ``updates`` updates (after one warm-up update) of each stage of each method and print the table.
 
@@ -74,11 +78,12 @@ def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: in
     steps = (updates + 1) * batch  # per policy: one warm-up update, then the timed ones
     rates: list[StageRate] = []
 
-    def add(method: str, stage: str, policies: int, history: Sequence[dict[str, float]], cpu_share: float) -> None:
+    def add(method: str, stage: str, policies: int, history: Sequence[dict[str, float]], cpu_share: float,
+            stage_budget: float | None = None) -> None:
         # The loop's own time (rollout to logging) of the timed updates; the CPU share of the whole call
         # converts it to the CPU time an idle core would need.
         rate = len(history) * batch * policies / sum(m["time/update"] for m in history)
-        rates.append(StageRate(method, stage, rate, rate / cpu_share, policies))
+        rates.append(StageRate(method, stage, rate, rate / cpu_share, policies, stage_budget))
         print(f"  {method:<4} {stage:<32} {rate:8,.0f} env steps/s ({rate / cpu_share:,.0f} per CPU s)", flush=True)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -102,14 +107,14 @@ def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: in
                 train(cfg, out=out, resume=True, progress=False, max_updates=1)
                 run, share = _timed(partial(train, cfg, out=out, resume=True, progress=False))
                 add(method, "2: ego vs prioritised pool" if method == "mep" else "2: best response vs pool",
-                    1, run.histories["ego"], share)
+                    1, run.histories["ego"], share, ego_budget if method == "mep" else None)
             else:
                 pcfg = pbt.PBTConfig(**common, total_steps=steps, population=population, interval=1)
                 pbt.train(pcfg, out=out, progress=False, max_updates=1)
                 run, share = _timed(partial(pbt.train, pcfg, out=out, resume=True, progress=False))
                 add("pbt", "population + replace-worst", population, run.histories["population"], share)
     print_table(rates, layout=layout, budget=budget, threads=threads, batch=batch, population=population,
-                precision=precision)
+                precision=precision, ego_budget=ego_budget)
     return rates
 
 
@@ -121,17 +126,19 @@ def method_hours(rates: Sequence[StageRate], budget: float, *, cpu: bool = False
 
 
 def print_table(rates: Sequence[StageRate], *, layout: str, budget: float, threads: int, batch: int,
-                population: int, precision: str = "float32") -> None:
+                population: int, precision: str = "float32", ego_budget: float | None = None) -> None:
+    ego = "" if ego_budget is None else f", {ego_budget:.3g} for MEP's ego"
     print(f"\nTraining throughput on {layout} ({threads} torch thread(s), {precision} convolutions, "
           f"batch {batch} steps per policy per update, "
-          f"population {population}; hours for {budget:.3g} env steps per trained policy):")
+          f"population {population}; hours for {budget:.3g} env steps per trained policy{ego}):")
     print(f"  {'method':<6} {'stage':<32} {'steps/s':>9} {'steps/CPU s':>12} {'policies':>9} {'hours':>7} "
           f"{'CPU hours':>10}")
     for r in rates:
         print(f"  {r.method:<6} {r.stage:<32} {r.steps_per_s:>9,.0f} {r.steps_per_cpu_s:>12,.0f} {r.policies:>9} "
               f"{r.hours(budget):>7.2f} {r.hours(budget, cpu=True):>10.2f}")
     wall, cpu = method_hours(rates, budget), method_hours(rates, budget, cpu=True)
-    print(f"\nProjected wall time per method ({budget:.3g} env steps per trained policy; CPU hours = on an idle core):")
+    print(f"\nProjected wall time per method ({budget:.3g} env steps per trained policy{ego}; "
+          "CPU hours = on an idle core):")
     for method in wall:
         print(f"  {method:<6} {wall[method]:8.2f} h   {cpu[method]:8.2f} CPU h")
     if "e3t" in wall and "mep" in wall:
@@ -149,6 +156,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minibatches", type=int, default=6, help="PPO minibatches (all methods)")
     parser.add_argument("--population", type=int, default=5, help="MEP / FCP / PBT population size")
     parser.add_argument("--budget", type=float, default=5e6, help="env steps per trained policy for the projection")
+    parser.add_argument("--ego-budget", type=float, default=None,
+                        help="env steps for MEP's ego in the projection (default: --budget; the shipped plan: 1e7)")
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated: {', '.join(METHODS)}")
     parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16"),
                         help="what the conv trunks compute in (all methods)")
@@ -158,12 +167,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     rates = bench_methods(layout=args.layout, updates=args.updates, threads=args.threads, num_envs=args.num_envs,
                   num_steps=args.num_steps, epochs=args.epochs, minibatches=args.minibatches,
-                  population=args.population, budget=args.budget,
+                  population=args.population, budget=args.budget, ego_budget=args.ego_budget,
                   methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()), precision=args.precision)
     if args.json is not None:
         wall, cpu = method_hours(rates, args.budget), method_hours(rates, args.budget, cpu=True)
         settings = {k: getattr(args, k) for k in ("layout", "updates", "threads", "num_envs", "num_steps", "epochs",
-                                                  "minibatches", "population", "budget", "precision")}
+                                                  "minibatches", "population", "budget", "ego_budget", "precision")}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "settings": settings, "stages": [asdict(r) for r in rates], "hours": wall, "cpu_hours": cpu,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from agents.__main__ import main
 from agents.e3t import SHIPPED_DIR
-from agents.figures import missing_study_agents, shipped_models
+from agents.figures import missing_study_agents, shipped_models, training_cost_markdown
 from study.synthetic import generate_export
 
 SP = SHIPPED_DIR / "sp_cramped_room_s0.safetensors"
@@ -70,3 +70,11 @@ def test_figures_draws_the_study_figures_from_an_export(tmp_path):
                  "--study-export", str(export)]) == 0
     assert (out / "study" / "figure4b_reward.png").is_file() and (out / "study" / "figure9_questionnaire.png").is_file()
     assert "no finished trained agent" in (out / "index.md").read_text()
+
+
+def test_training_cost_names_meps_own_ego_budget_only_when_the_bench_had_one():
+    bench = {"settings": {"layout": "cramped_room", "budget": 5e6, "threads": 1, "population": 5},
+             "hours": {"mep": 3.7}, "cpu_hours": {"mep": 3.6}}
+    assert "for MEP's ego" not in training_cost_markdown(bench)
+    bench["settings"]["ego_budget"] = 1e7
+    assert "5e+06 env steps per trained policy (1e+07 for MEP's ego)" in training_cost_markdown(bench)
