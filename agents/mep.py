@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
+import shutil
+from dataclasses import dataclass, fields
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -33,13 +35,17 @@ from agents.baselines import (
     load_plain_net,
     run_train_command,
 )
+from agents.checkpoint import read_header
 from agents.partner_pool import train_against_pool
+from agents.population_loop import POOL_DIR, snapshot_path, snapshot_updates, train_population
 from agents.population_loop import STAGE as POPULATION_STAGE
-from agents.population_loop import snapshot_path, snapshot_updates, train_population
-from agents.run_folder import RESUMABLE_SETTINGS, open_run
+from agents.run_folder import CONFIG_FILE, RESUMABLE_SETTINGS, RunFolderError, open_run
 
 POPULATION_FILE = "population.json"
 """Written when stage 1 is complete: its wall time and the snapshot files of the pool."""
+STAGE1_FILES = (POPULATION_FILE, "population_metrics.csv")
+STAGE2_SETTINGS = ("alpha", "return_window", "pool_initial_weights", "pool_min_return", "ego_steps")
+"""What a run started from another run's stage 1 may set differently (with the machine settings)."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,15 @@ class MEPConfig(BaselineConfig):
     scores 0 whatever the ego does, and prioritised sampling gave the five of them most of the
     ego's games, so its training return stayed near 5 for 1e7 steps. Without them it rose from
     the start (docs/results/mep_pool_initial_weights.md). Stage 1 saves the snapshots either way."""
+    pool_min_return: float = 0.0
+    """Stage 2: leave out the trained snapshots whose member returned less than this in self-play when
+    it was saved (sparse reward per game, from the snapshot's header); ``pool_initial_weights``
+    alone decides on the initial weights.
+
+    0 keeps every snapshot, as MEP does. A member that never learned to play (1 of 5 on
+    forced_coordination and on counter_circuit, within 5e6 steps) leaves three snapshots that do
+    nothing; tied at the bottom, they get most of prioritised sampling's draws
+    (docs/results/mep_pool_initial_weights.md)."""
     ego_steps: int = 0
     """Stage 2: environment steps of the ego (0 = ``total_steps``, as each member's).
 
@@ -103,13 +118,26 @@ def pool_paths(out: Path) -> list[Path]:
     return [out / p for p in info["snapshots"]]
 
 
+def snapshot_return(path: Path) -> float:
+    """The self-play sparse return the snapshot's member had in the update it was saved after (0 for
+    an update that finished no game)."""
+    metrics = read_header(path).metrics
+    member = metrics.get("member")
+    value = metrics.get(f"member{int(member)}/sparse_return") if member is not None else None
+    return 0.0 if value is None else float(value)
+
+
 def ego_pool(out: Path, config: MEPConfig) -> list[Path]:
-    """The partners stage 2 trains against: stage 1's snapshots, less the initial weights unless asked for."""
-    paths = pool_paths(out)
-    if config.pool_initial_weights:
-        return paths
+    """The partners stage 2 trains against: stage 1's snapshots, less the initial weights unless asked
+    for, less those below ``pool_min_return``."""
     initial = {snapshot_path(out, k, 0) for k in range(config.population)}
-    return [p for p in paths if p not in initial]
+    trained = [p for p in pool_paths(out) if p not in initial]
+    if config.pool_min_return > 0:
+        trained = [p for p in trained if snapshot_return(p) >= config.pool_min_return]
+        if not trained:
+            raise ValueError(f"no trained snapshot in {out / 'pool'} returned {config.pool_min_return:g} or more "
+                             f"in self-play; lower --pool-min-return")
+    return [p for p in pool_paths(out) if (p in initial and config.pool_initial_weights) or p in trained]
 
 
 def train_population_stage(config: BaselineConfig, *, out: Path, population: int, entropy_coef: float,
@@ -126,14 +154,39 @@ def train_population_stage(config: BaselineConfig, *, out: Path, population: int
     return result.done, result.history
 
 
+def check_stage1_source(source: Path, config: MEPConfig) -> None:
+    """Refuse a ``--stage1-from`` run whose stage 1 is unfinished or was trained with other settings."""
+    if not (source / POPULATION_FILE).is_file():
+        raise RunFolderError(f"{source} has no finished stage 1 (no {POPULATION_FILE})")
+    theirs = MEPConfig(**json.loads((source / CONFIG_FILE).read_text()))
+    free = {*STAGE2_SETTINGS, *RESUMABLE_SETTINGS} - {"total_steps"}  # total_steps is each member's length
+    differs = [f"{f.name} {getattr(theirs, f.name)!r} (this run: {getattr(config, f.name)!r})"
+               for f in fields(config) if f.name not in free
+               and getattr(theirs, f.name) != getattr(config, f.name)]
+    if differs:
+        raise RunFolderError(f"{source}'s stage 1 was trained with other settings: {', '.join(differs)}")
+
+
 def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress: bool = True,
-          max_updates: int | None = None) -> RunResult:
+          max_updates: int | None = None, stage1_from: Path | None = None) -> RunResult:
     """Train (or resume) both stages into ``out``; ``max_updates`` stops after that many updates in
-    this call (population updates count once each), leaving a resumable run."""
+    this call (population updates count once each), leaving a resumable run.
+
+    ``stage1_from`` starts a new run from another run's finished stage 1 (its pool, population
+    file and curves are copied), to train an ego with other stage-2 settings without the hours of
+    stage 1 again; every stage-1 setting must be the same.
+    """
     out = Path(out)
+    if stage1_from is not None and not resume:
+        check_stage1_source(Path(stage1_from), config)
     config, saved = open_run(config, out, resume)
+    if stage1_from is not None and not resume:
+        shutil.copytree(Path(stage1_from) / POOL_DIR, out / POOL_DIR)
+        for name in STAGE1_FILES:
+            shutil.copy2(Path(stage1_from) / name, out / name)
     histories: dict[str, list[dict[str, float]]] = {"population": [], "ego": []}
-    if saved is None or saved["stage"] == POPULATION_STAGE:
+    stage1_done = saved is None and (out / POPULATION_FILE).is_file()  # copied from another run
+    if (saved is None and not stage1_done) or (saved is not None and saved["stage"] == POPULATION_STAGE):
         done, histories["population"] = train_population_stage(
             config, out=out, population=config.population, entropy_coef=config.entropy_coef,
             snapshot_fractions=config.snapshot_fractions, saved=saved, progress=progress, max_updates=max_updates)
@@ -156,7 +209,10 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser, MEPConfig)
+    parser.add_argument("--stage1-from", type=Path, default=None, metavar="RUN",
+                        help="start from RUN's finished stage 1 (copied; its stage-1 settings must be these) and "
+                             "train only the ego, e.g. with other --pool-* settings")
 
 
 def run_train(args: argparse.Namespace) -> int:
-    return run_train_command(MEPConfig, train, args)
+    return run_train_command(MEPConfig, partial(train, stage1_from=args.stage1_from), args)

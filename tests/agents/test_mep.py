@@ -1,5 +1,7 @@
 """MEP on Overcooked: the entropy bonus in the population's step, prioritised partner sampling, tiny runs."""
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -125,8 +127,6 @@ def test_resumed_mep_run_equals_an_uninterrupted_one(tmp_path):
 
 
 def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_without_stage_one(tmp_path):
-    import json
-
     # Members get 160 steps (2 updates) each; the ego gets 240 from the start, or 80 and then 160 more.
     assert main(_tiny_args(tmp_path / "long", "--ego-steps", "240")) == 0
     assert main(_tiny_args(tmp_path / "short", "--ego-steps", "80")) == 0
@@ -157,6 +157,34 @@ def test_without_the_initial_weights_the_ego_trains_against_the_later_snapshots_
         f"member{k}_u{u:05d}.safetensors" for k in range(3) for u in (1, 2)]
     tracker = torch.load(run / "resume.pt", weights_only=True)["tracker"]
     assert tracker["returns"].shape[0] == 6 and int(tracker["count"].sum()) > 0  # the ego played 6 partners
+
+
+def test_a_minimum_return_leaves_out_the_snapshots_of_members_that_had_not_learned_to_play(tmp_path):
+    from agents.baselines import write_plain_checkpoint
+    from agents.mep import POPULATION_FILE, ego_pool, snapshot_return
+    from agents.population_loop import snapshot_path
+
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, population=3)
+    net = _constant_policy([1 / 6] * 6)
+    learned = {0: 40.0, 1: 0.0, 2: 12.0}  # member 1 never scored, as member 4 on counter_circuit
+    paths = []
+    for update in (0, 5):
+        for k in range(3):
+            metrics = {"member": float(k)} if update == 0 else {
+                "member": float(k), **{f"member{j}/sparse_return": learned[j] for j in range(3)}}
+            paths.append(write_plain_checkpoint(snapshot_path(tmp_path, k, update), config=config, net=net,
+                                                steps=update, metrics=metrics))
+    (tmp_path / POPULATION_FILE).write_text(json.dumps(
+        {"wall_s": 1.0, "snapshots": [str(p.relative_to(tmp_path)) for p in paths]}))
+
+    assert [snapshot_return(p) for p in paths[3:]] == [40.0, 0.0, 12.0]
+    assert ego_pool(tmp_path, config) == paths  # 0 keeps every snapshot, as MEP does
+    # The bar applies to the trained snapshots; the initial weights follow pool_initial_weights alone.
+    assert ego_pool(tmp_path, dataclasses.replace(config, pool_min_return=10)) == [*paths[:3], paths[3], paths[5]]
+    assert ego_pool(tmp_path, dataclasses.replace(config, pool_min_return=40, pool_initial_weights=False)) == [
+        paths[3]]
+    with pytest.raises(ValueError, match="lower --pool-min-return"):
+        ego_pool(tmp_path, dataclasses.replace(config, pool_min_return=41))
 
 
 def test_the_precision_reaches_both_stages(tmp_path):
@@ -213,3 +241,25 @@ def test_a_stopped_mep_run_ships_its_state_and_resumes_from_it_to_the_same_resul
     a, b = load_file(str(whole.checkpoint)), load_file(str(resumed.checkpoint))
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+
+
+def test_a_run_from_another_runs_stage_one_trains_only_the_ego_and_refuses_other_stage_one_settings(tmp_path, capsys):
+    source, copy = tmp_path / "source", tmp_path / "copy"
+    assert main(_tiny_args(source)) == 0
+    # Stopped after one ego update and resumed: stage 1 is never trained again.
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=30, num_envs=4, num_steps=20, total_steps=160,
+                       epochs=2, minibatches=2, threads=1, population=3, seed=5)
+    first = train(config, out=copy, stage1_from=source, progress=False, max_updates=1)
+    assert not first.done and not first.histories["population"] and len(first.histories["ego"]) == 1
+    assert train(config, out=copy, resume=True, progress=False).done
+    assert read_metrics(copy / "population_metrics.csv") == read_metrics(source / "population_metrics.csv")
+    assert sorted(p.name for p in (copy / "pool").iterdir()) == sorted(p.name for p in (source / "pool").iterdir())
+    # The same stage-2 settings give the same ego as the source run's.
+    a, b = load_file(str(source / "final.safetensors")), load_file(str(copy / "final.safetensors"))
+    for key in a:
+        torch.testing.assert_close(a[key], b[key])
+    # Stage-2 settings may differ; a stage-1 setting may not, and nothing is written then.
+    assert main(_tiny_args(tmp_path / "other", "--stage1-from", str(source), "--alpha", "0")) == 0
+    assert main(_tiny_args(tmp_path / "bad", "--stage1-from", str(source), "--entropy-coef", "0.5")) == 2
+    assert "entropy_coef 0.01 (this run: 0.5)" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert main(_tiny_args(tmp_path / "none", "--stage1-from", str(tmp_path / "other" / "pool"))) == 2
