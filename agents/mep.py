@@ -130,14 +130,16 @@ def snapshot_return(path: Path) -> float:
 def ego_pool(out: Path, config: MEPConfig) -> list[Path]:
     """The partners stage 2 trains against: stage 1's snapshots, less the initial weights unless asked
     for, less those below ``pool_min_return``."""
+    paths = pool_paths(out)
     initial = {snapshot_path(out, k, 0) for k in range(config.population)}
-    trained = [p for p in pool_paths(out) if p not in initial]
+    trained = [p for p in paths if p not in initial]
     if config.pool_min_return > 0:
         trained = [p for p in trained if snapshot_return(p) >= config.pool_min_return]
         if not trained:
             raise ValueError(f"no trained snapshot in {out / 'pool'} returned {config.pool_min_return:g} or more "
                              f"in self-play; lower --pool-min-return")
-    return [p for p in pool_paths(out) if (p in initial and config.pool_initial_weights) or p in trained]
+    keep = {*trained, *(initial if config.pool_initial_weights else ())}
+    return [p for p in paths if p in keep]
 
 
 def train_population_stage(config: BaselineConfig, *, out: Path, population: int, entropy_coef: float,
@@ -185,8 +187,8 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
         for name in STAGE1_FILES:
             shutil.copy2(Path(stage1_from) / name, out / name)
     histories: dict[str, list[dict[str, float]]] = {"population": [], "ego": []}
-    stage1_done = saved is None and (out / POPULATION_FILE).is_file()  # copied from another run
-    if (saved is None and not stage1_done) or (saved is not None and saved["stage"] == POPULATION_STAGE):
+    copied = saved is None and (out / POPULATION_FILE).is_file()  # stage 1 from another run
+    if not copied and (saved is None or saved["stage"] == POPULATION_STAGE):
         done, histories["population"] = train_population_stage(
             config, out=out, population=config.population, entropy_coef=config.entropy_coef,
             snapshot_fractions=config.snapshot_fractions, saved=saved, progress=progress, max_updates=max_updates)
