@@ -206,7 +206,7 @@ def _run_plot(args: argparse.Namespace) -> int:
 
 
 def _configure_ship(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run", type=Path, help="run folder of train e3t/sp")
+    parser.add_argument("run", type=Path, help="run folder of any train command (e3t, sp, mep, fcp, pbt)")
     parser.add_argument("--name", required=True, help="e.g. e3t_cramped_room_s0")
 
 
