@@ -98,8 +98,9 @@ class MEPConfig(BaselineConfig):
 
     0 keeps every snapshot, as MEP does. A member that never learned to play (1 of 5 on
     forced_coordination and on counter_circuit, within 5e6 steps) leaves three snapshots that do
-    nothing; tied at the bottom, they get most of prioritised sampling's draws
-    (docs/results/mep_pool_initial_weights.md)."""
+    nothing; tied at the bottom, they get most of prioritised sampling's draws. Leaving them out
+    (``--pool-min-return 10``, half a soup a game) raised the forced_coordination ego from 17.5 to
+    24.8 with H_proxy (docs/results/mep_pool_initial_weights.md)."""
     ego_steps: int = 0
     """Stage 2: environment steps of the ego (0 = ``total_steps``, as each member's).
 
