@@ -83,16 +83,17 @@ def test_an_unknown_agent_name_raises_key_error_listing_the_known_ones():
         AgentRegistry().get("e3t")
 
 
-def test_the_demo_protocol_runs_with_the_shipped_checkpoints():
+@pytest.mark.parametrize("protocol", ["paper", "demo"])
+def test_the_shipped_protocols_run_with_the_shipped_checkpoints(protocol):
     from agents.e3t import SHIPPED_DIR
     from server.registry import default_loader
     from server.study_agents import resolve_agents
     from study.protocol import load_protocol, shipped_protocols
 
     registry = AgentRegistry.from_folder(SHIPPED_DIR, loader=default_loader())
-    table = resolve_agents(load_protocol(shipped_protocols()["demo"]), registry, agent_map={})
+    table = resolve_agents(load_protocol(shipped_protocols()[protocol]), registry, agent_map={})
     assert table.missing == ()
-    for layout in ("cramped_room", "asymmetric_advantages", "coordination_ring"):
+    for layout in ("cramped_room", "asymmetric_advantages", "coordination_ring", "counter_circuit"):
         assert table.get("e3t", layout) == f"e3t_{layout}_eps0.5_s0"
         assert table.get("mep", layout) == f"mep_{layout}_s0"
     # eps 0 on forced_coordination, and the seed-0 agent of the three there
