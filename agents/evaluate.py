@@ -25,6 +25,10 @@ Determinism: the random streams of a game depend only on (seed, seat, role), so 
 not change with what else is evaluated in the same call. Policies are loaded with
 ``agents.checkpoint.load_policy``, the loader the study server uses, and play through
 ``agents.play`` (their batched path, or per-game sessions where they have none).
+
+Cache: because of that, each (agent, partner, layout, seat, seed) batch is stored under ``--cache``
+(default ``runs/eval_cache``) and read back while its checkpoints, layout, settings and the game code
+are unchanged (``agents.eval_cache``); ``--no-cache`` replays everything.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from agents.checkpoint import CheckpointError, load_policy, read_header
+from agents.eval_cache import EvalCache, contestant_identity, default_cache
 from agents.overcooked.engine import DEFAULT_HORIZON, Engine
 from agents.overcooked.layouts import PAPER_LAYOUTS, Layout, load_layout
 from agents.play import open_batched_session, play_games
@@ -204,56 +209,101 @@ class Evaluation:
 
 
 def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HORIZON,
-             layout_objects: dict[str, Layout] | None = None, progress: bool = False) -> Evaluation:
-    """Play each task's ``episodes`` games in one batch; returns the tidy per-game table."""
+             layout_objects: dict[str, Layout] | None = None, progress: bool = False,
+             cache: EvalCache | None = None) -> Evaluation:
+    """Play each task's ``episodes`` games in one batch; returns the tidy per-game table.
+
+    With ``cache``, a task whose checkpoints, layout, settings and game code are unchanged since it was
+    last played is read back instead of replayed (``agents.eval_cache``)."""
     from tqdm import tqdm
 
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
     layout_objects = dict(layout_objects or {})
     engines: dict[str, Engine] = {}
-    rows: list[dict] = []
-    handovers: list[dict] = []
+    games: list[pd.DataFrame] = []
+    handovers: list[pd.DataFrame] = []
     start = time.perf_counter()
     for task in tqdm(tasks, desc="evaluate", unit="batch", disable=not progress):
         if task.layout not in engines:
             layout = layout_objects.get(task.layout) or load_layout(task.layout)
             engines[task.layout] = Engine(layout, rules="paper", horizon=horizon, auto_reset=False)
         engine = engines[task.layout]
-        agent = open_batched_session(task.agent.policy, layout=engine.layout, seat=task.seat, batch_size=episodes,
-                                     seed=session_seed(task.seed, task.seat, AGENT_ROLE))
-        partner = open_batched_session(task.partner.policy, layout=engine.layout, seat=1 - task.seat,
-                                       batch_size=episodes,
-                                       seed=session_seed(task.seed, task.seat, PARTNER_ROLE))
-        pair = (agent, partner) if task.seat == 0 else (partner, agent)
-        result = play_games(engine, pair, episodes)
-        accuracy = np.full(episodes, np.nan)
-        if result.prediction_hits is not None and result.prediction_counts is not None:
-            counts = result.prediction_counts[:, task.seat]
-            hits = result.prediction_hits[:, task.seat]
-            accuracy = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
-        # (episodes, 2 roles, tasks): the agent's seat first, then the partner's
-        labour = np.concatenate([result.events, result.deliveries[:, :, None], result.counter_exchanges],
-                                axis=2)[:, [task.seat, 1 - task.seat]]
-        for episode in range(episodes):
-            rows.append({"agent": task.agent.name, "agent_method": task.agent.method, "partner": task.partner.name,
-                         "partner_method": task.partner.method, "layout": task.layout, "seat": task.seat,
-                         "seed": task.seed, "episode": episode,
-                         "sparse_return": float(result.sparse_return[episode]),
-                         "partner_pred_accuracy": float(accuracy[episode]),
-                         "agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps,
-                         **dict(zip(LABOUR_COLUMNS, labour[episode].ravel().tolist(), strict=True))})
-        traffic = result.counter_traffic[:, [task.seat, 1 - task.seat]].mean(axis=0)  # (roles, put/take, C)
-        for role, per_role in zip(LABOUR_ROLES, traffic, strict=True):
-            for (x, y), (puts, takes) in zip(result.counter_cells, per_role.T, strict=True):
-                if puts or takes:
-                    handovers.append({"agent": task.agent.name, "agent_method": task.agent.method,
-                                      "partner": task.partner.name, "partner_method": task.partner.method,
-                                      "layout": task.layout, "seat": task.seat, "seed": task.seed, "role": role,
-                                      "x": x, "y": y, "puts": float(puts), "takes": float(takes)})
+        key = _cache_key(cache, task, engine.layout, episodes=episodes, horizon=horizon)
+        entry = (cache.load(key, games_columns=GAME_COLUMNS, handovers_columns=HANDOVER_COLUMNS)
+                 if cache is not None and key is not None else None)
+        if entry is None:
+            task_games, task_handovers = _play(task, engine, episodes)
+            if cache is not None and key is not None:
+                cache.store(key, task_games, task_handovers)
+        else:
+            task_games, task_handovers = _labelled(entry.games, task), _labelled(entry.handovers, task)
+        games.append(task_games)
+        handovers.append(task_handovers)
     seconds = time.perf_counter() - start
-    return Evaluation(pd.DataFrame(rows, columns=GAME_COLUMNS), seconds,
-                      pd.DataFrame(handovers, columns=HANDOVER_COLUMNS))
+    return Evaluation(_concat(games, GAME_COLUMNS), seconds, _concat(handovers, HANDOVER_COLUMNS))
+
+
+def _cache_key(cache: EvalCache | None, task: Task, layout: Layout, *, episodes: int, horizon: int) -> str | None:
+    if cache is None:
+        return None
+    agent = contestant_identity(task.agent.path, task.agent.policy)
+    partner = contestant_identity(task.partner.path, task.partner.policy)
+    if agent is None or partner is None:
+        return None
+    return cache.key(agent=agent, partner=partner, layout=layout, seat=task.seat, seed=task.seed,
+                     episodes=episodes, horizon=horizon)
+
+
+def _labels(task: Task) -> dict:
+    return {"agent": task.agent.name, "agent_method": task.agent.method, "partner": task.partner.name,
+            "partner_method": task.partner.method, "layout": task.layout, "seat": task.seat, "seed": task.seed}
+
+
+def _labelled(frame: pd.DataFrame, task: Task) -> pd.DataFrame:
+    """A cached entry with this task's labels: names and methods may have changed, the games have not."""
+    labels = _labels(task)
+    if "agent_train_hours" in frame.columns:
+        labels |= {"agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps}
+    return frame.assign(**labels)
+
+
+def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    frames = [f for f in frames if not f.empty]
+    if not frames:
+        return pd.DataFrame(columns=columns)
+    return pd.concat(frames, ignore_index=True)[columns]
+
+
+def _play(task: Task, engine: Engine, episodes: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One task's games (GAME_COLUMNS) and its hand-overs per counter (HANDOVER_COLUMNS)."""
+    agent = open_batched_session(task.agent.policy, layout=engine.layout, seat=task.seat, batch_size=episodes,
+                                 seed=session_seed(task.seed, task.seat, AGENT_ROLE))
+    partner = open_batched_session(task.partner.policy, layout=engine.layout, seat=1 - task.seat,
+                                   batch_size=episodes, seed=session_seed(task.seed, task.seat, PARTNER_ROLE))
+    pair = (agent, partner) if task.seat == 0 else (partner, agent)
+    result = play_games(engine, pair, episodes)
+    accuracy = np.full(episodes, np.nan)
+    if result.prediction_hits is not None and result.prediction_counts is not None:
+        counts = result.prediction_counts[:, task.seat]
+        hits = result.prediction_hits[:, task.seat]
+        accuracy = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
+    # (episodes, 2 roles, tasks): the agent's seat first, then the partner's
+    labour = np.concatenate([result.events, result.deliveries[:, :, None], result.counter_exchanges],
+                            axis=2)[:, [task.seat, 1 - task.seat]]
+    labels = _labels(task)
+    rows = [{**labels, "episode": episode, "sparse_return": float(result.sparse_return[episode]),
+             "partner_pred_accuracy": float(accuracy[episode]),
+             "agent_train_hours": task.agent.train_hours, "agent_steps": task.agent.steps,
+             **dict(zip(LABOUR_COLUMNS, labour[episode].ravel().tolist(), strict=True))}
+            for episode in range(episodes)]
+    handovers = []
+    traffic = result.counter_traffic[:, [task.seat, 1 - task.seat]].mean(axis=0)  # (roles, put/take, C)
+    for role, per_role in zip(LABOUR_ROLES, traffic, strict=True):
+        for (x, y), (puts, takes) in zip(result.counter_cells, per_role.T, strict=True):
+            if puts or takes:
+                handovers.append({**labels, "role": role, "x": x, "y": y, "puts": float(puts), "takes": float(takes)})
+    return pd.DataFrame(rows, columns=GAME_COLUMNS), pd.DataFrame(handovers, columns=HANDOVER_COLUMNS)
 
 
 # ---------------------------------------------------------------- summaries
@@ -446,6 +496,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar (for logs)")
     parser.add_argument("--no-plots", action="store_true", help="CSV and tables only")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="reuse games of unchanged (checkpoints, layout, settings, code) from this folder "
+                             "(default: $E3T_EVAL_CACHE, else runs/eval_cache)")
+    parser.add_argument("--no-cache", action="store_true", help="play every game, read and write no cache")
     parser.add_argument("--from-games", type=Path, default=None,
                         help="play nothing: rebuild the summary and figures from an earlier games.csv")
 
@@ -469,7 +523,7 @@ def run(args: argparse.Namespace) -> int:
     if args.from_games is not None:
         games = pd.read_csv(args.from_games)
         games = games[games["layout"].isin(layouts)]
-        seconds, per_counter = math.nan, None
+        seconds, per_counter, cache = math.nan, None, None
     else:
         tasks = plan(agents, partners, layouts=layouts, seats=seats, seeds=args.seeds)
         played = [(c, set(seats)) for c in agents] + [(c, {1 - s for s in seats}) for c in partners]
@@ -483,8 +537,12 @@ def run(args: argparse.Namespace) -> int:
         if not tasks:
             print("error: nothing to evaluate (no agent and partner share a layout in --layouts)", file=sys.stderr)
             return 2
-        result = evaluate(tasks, episodes=args.episodes, horizon=args.horizon, progress=not args.no_progress)
+        cache = None if args.no_cache else EvalCache(args.cache or default_cache())
+        result = evaluate(tasks, episodes=args.episodes, horizon=args.horizon, progress=not args.no_progress,
+                          cache=cache)
         games, seconds, per_counter = result.games, result.seconds, result.handovers
+        if cache is not None and cache.hits:
+            print(f"{cache.hits} of {len(tasks)} evaluation batches read from {cache.root} (--no-cache to replay)")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     if per_counter is not None:
@@ -516,7 +574,7 @@ def run(args: argparse.Namespace) -> int:
                   "agent's seat.\n\n" + labour)
         (out / "labour.md").write_text(labour)
         print(labour)
-    if not math.isnan(seconds):
+    if not math.isnan(seconds) and not (cache is not None and cache.hits):  # a speed only when all was played
         print(f"{len(games)} games in {seconds:.1f} s: {len(games) / seconds:.1f} games/s "
               f"({len(games) * args.horizon / seconds:,.0f} steps/s)")
     if not args.no_plots:

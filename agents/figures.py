@@ -133,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     index = Index()
     models = shipped_models(args.checkpoints)
     layouts = [layout for layout in PAPER_LAYOUTS if any(m.layout == layout for m in models)]
-    common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress"]
+    common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress",
+              *(["--no-cache"] if args.no_cache else ["--cache", str(args.cache)] if args.cache else [])]
 
     if not args.skip_matrix:
         matrix_args = ["matrix", "--out", str(out / "matrix")] + (["--seeds", str(args.matrix_seeds)]
@@ -207,5 +208,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a study export folder (participants.csv, rounds.csv, ...) for Figures 4(b) and 9")
     parser.add_argument("--bench-json", type=Path, default=BENCH_JSON,
                         help="training-cost figures for Table 2 (`bench methods --json`; default: %(default)s)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="evaluation cache: games of unchanged agents are read back "
+                             "(default: $E3T_EVAL_CACHE, else runs/eval_cache)")
+    parser.add_argument("--no-cache", action="store_true", help="replay every evaluation game")
     parser.add_argument("--skip-matrix", action="store_true", help="do not retrain the matrix game")
     parser.add_argument("--matrix-seeds", type=int, default=None, help="seeds per matrix-game method (default: 10)")

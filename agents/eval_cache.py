@@ -1,0 +1,125 @@
+"""A cache of played evaluation games, so that redrawing the figures replays only what changed.
+
+``python -m agents figures`` evaluates every shipped agent with H_proxy and with each other: about
+6 minutes on this machine, most of it for agents that did not change since the last call. Each
+evaluation task (agent, partner, layout, seat, seed, with the game settings) is one entry.
+
+The key hashes everything that decides the games, so a changed input misses and is replayed, never
+reused stale:
+
+- the bytes of both checkpoint files, or a scripted policy's kind;
+- the layout's grid and recipe tables;
+- episodes and horizon;
+- the source of the code that plays them: the engine and encodings, the policies and their loader, the
+  play loop and the harness (``CODE_FILES``).
+
+Contestants with neither a file nor a scripted kind (test doubles built in code) are never cached.
+Labels (names, methods, training hours) are not part of an entry: they are filled in from the task, so
+a renamed checkpoint keeps its entry. Entries are written atomically; a corrupt one is replayed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import pandas as pd
+
+from agents.overcooked.layouts import Layout
+from agents.policy import ScriptedPolicy
+
+AGENTS_DIR = Path(__file__).resolve().parent
+# The code a game's outcome depends on; editing any of it invalidates every entry.
+CODE_FILES = ("overcooked/**/*.py", "play.py", "policy.py", "checkpoint.py", "networks.py", "evaluate.py",
+              "e3t.py", "bc.py", "eval_cache.py")
+CACHE_ENV = "E3T_EVAL_CACHE"  # where the commands' cache lives when --cache is not given (tests point it away)
+
+
+def default_cache() -> Path:
+    return Path(os.environ.get(CACHE_ENV, "runs/eval_cache"))
+
+
+@cache
+def code_digest() -> str:
+    digest = hashlib.sha256()
+    for pattern in CODE_FILES:
+        for path in sorted(AGENTS_DIR.glob(pattern)):
+            digest.update(str(path.relative_to(AGENTS_DIR)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+@cache
+def _file_digest(path: str, size: int, mtime_ns: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def contestant_identity(path: str | None, policy: object) -> str | None:
+    """What makes a contestant play as it does: its file's hash, a scripted kind, or None (uncacheable)."""
+    if path is not None:
+        stat = os.stat(path)
+        return "file:" + _file_digest(str(Path(path).resolve()), stat.st_size, stat.st_mtime_ns)
+    if isinstance(policy, ScriptedPolicy):
+        return "scripted:" + policy.kind
+    return None
+
+
+def layout_identity(layout: Layout) -> str:
+    return json.dumps({"grid": layout.grid, "soup_value": layout.soup_value.tolist(),
+                       "soup_time": layout.soup_time.tolist()})
+
+
+@dataclass(frozen=True)
+class CachedGames:
+    games: pd.DataFrame  # the task's GAME_COLUMNS rows, labels as stored
+    handovers: pd.DataFrame  # its HANDOVER_COLUMNS rows
+
+
+class EvalCache:
+    """Entries under ``root``: ``<key>.games.csv`` and ``<key>.handovers.csv``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.hits = 0
+        self.misses = 0
+
+    def key(self, *, agent: str, partner: str, layout: Layout, seat: int, seed: int, episodes: int,
+            horizon: int) -> str:
+        text = json.dumps({"agent": agent, "partner": partner, "layout": layout_identity(layout), "seat": seat,
+                           "seed": seed, "episodes": episodes, "horizon": horizon, "code": code_digest()})
+        return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+    def load(self, key: str, *, games_columns: list[str], handovers_columns: list[str]) -> CachedGames | None:
+        """The entry, or None (a miss) when it is absent, unreadable or lacks one of the columns."""
+        entry = self._read(key)
+        if (entry is None or entry.games.empty or not set(games_columns) <= set(entry.games.columns)
+                or not set(handovers_columns) <= set(entry.handovers.columns)):
+            self.misses += 1
+            return None
+        self.hits += 1
+        return entry
+
+    def _read(self, key: str) -> CachedGames | None:
+        games, handovers = self.root / f"{key}.games.csv", self.root / f"{key}.handovers.csv"
+        if not (games.is_file() and handovers.is_file()):
+            return None
+        try:
+            return CachedGames(pd.read_csv(games), pd.read_csv(handovers))
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
+            return None
+
+    def store(self, key: str, games: pd.DataFrame, handovers: pd.DataFrame) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        for suffix, frame in (("handovers", handovers), ("games", games)):  # games last: it marks the entry whole
+            final = self.root / f"{key}.{suffix}.csv"
+            tmp = final.with_suffix(".tmp")
+            frame.to_csv(tmp, index=False)
+            tmp.replace(final)

@@ -1,0 +1,104 @@
+"""The evaluation cache: unchanged batches are read back, and any change to what decides a game replays it."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import agents.evaluate as harness
+from agents.e3t import SHIPPED_DIR
+from agents.eval_cache import EvalCache
+from agents.evaluate import Contestant, evaluate, plan, resolve
+
+SP = SHIPPED_DIR / "sp_cramped_room_s0.safetensors"
+E3T = SHIPPED_DIR / "e3t_cramped_room_eps0.5_s0.safetensors"
+
+
+def _contestants(tmp_path: Path) -> tuple[list[Contestant], list[Contestant]]:
+    agent = tmp_path / "agent.safetensors"
+    shutil.copy(SP, agent)
+    return resolve([str(agent)], layouts=["cramped_room"]), resolve(["stay", "random"], layouts=["cramped_room"])
+
+
+def _evaluate(agents, partners, cache: EvalCache | None, *, episodes: int = 2) -> pd.DataFrame:
+    tasks = plan(agents, partners, layouts=["cramped_room"], seats=(0, 1), seeds=(0,))
+    return evaluate(tasks, episodes=episodes, horizon=30, cache=cache).games
+
+
+def _no_play(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args, **kwargs):
+        raise AssertionError("a cached batch was played again")
+    monkeypatch.setattr(harness, "play_games", refuse)
+
+
+def test_a_second_evaluation_reads_every_batch_back_and_gives_the_same_games(tmp_path, monkeypatch) -> None:
+    agents, partners = _contestants(tmp_path)
+    cache = EvalCache(tmp_path / "cache")
+    played = _evaluate(agents, partners, cache)
+    assert (cache.hits, cache.misses) == (0, 4)  # 2 partners x 2 seats
+    _no_play(monkeypatch)
+    again = EvalCache(tmp_path / "cache")
+    read = _evaluate(agents, partners, again)
+    assert (again.hits, again.misses) == (4, 0)
+    pd.testing.assert_frame_equal(read, played, check_dtype=False)
+    assert list(read.columns) == harness.GAME_COLUMNS
+
+
+def test_a_renamed_agent_keeps_its_games_under_its_new_name(tmp_path, monkeypatch) -> None:
+    agents, partners = _contestants(tmp_path)
+    _evaluate(agents, partners, EvalCache(tmp_path / "cache"))
+    _no_play(monkeypatch)
+    renamed = [dataclasses.replace(agents[0], name="renamed", method="other")]
+    read = _evaluate(renamed, partners, EvalCache(tmp_path / "cache"))
+    assert set(read["agent"]) == {"renamed"} and set(read["agent_method"]) == {"other"}
+
+
+def test_changed_weights_or_settings_miss_and_are_played(tmp_path) -> None:
+    agents, partners = _contestants(tmp_path)
+    _evaluate(agents, partners, EvalCache(tmp_path / "cache"))
+    more_games = EvalCache(tmp_path / "cache")
+    assert len(_evaluate(agents, partners, more_games, episodes=3)) == 4 * 3
+    assert more_games.misses == 4
+    shutil.copy(E3T, agents[0].path)  # same path and name, other weights
+    new_weights = EvalCache(tmp_path / "cache")
+    _evaluate(resolve([agents[0].path], layouts=["cramped_room"]), partners, new_weights)
+    assert (new_weights.hits, new_weights.misses) == (0, 4)
+
+
+def test_a_corrupt_entry_is_played_again_and_rewritten(tmp_path) -> None:
+    agents, partners = _contestants(tmp_path)
+    cache = EvalCache(tmp_path / "cache")
+    played = _evaluate(agents, partners[:1], cache)
+    for entry in (tmp_path / "cache").glob("*.games.csv"):
+        entry.write_text("not,the,games\n1,2,3\n")
+    repaired = EvalCache(tmp_path / "cache")
+    pd.testing.assert_frame_equal(_evaluate(agents, partners[:1], repaired), played, check_dtype=False)
+    assert repaired.misses == 2
+    after = EvalCache(tmp_path / "cache")
+    _evaluate(agents, partners[:1], after)
+    assert (after.hits, after.misses) == (2, 0)
+
+
+def test_a_policy_built_in_code_is_never_cached(tmp_path) -> None:
+    from tests.agents.test_evaluate import COOK_CYCLE, CyclePolicy
+
+    cycle = Contestant(name="cycle", method="cycle", layout=None, policy=CyclePolicy(COOK_CYCLE))
+    cache = EvalCache(tmp_path / "cache")
+    _evaluate([cycle], resolve(["stay"], layouts=["cramped_room"]), cache)
+    assert not (tmp_path / "cache").exists() and (cache.hits, cache.misses) == (0, 0)
+
+
+def test_the_evaluate_command_says_what_it_read_from_the_cache(tmp_path, capsys) -> None:
+    from tests.agents.test_evaluate import _cli
+
+    argv = ["--agents", "stay", "--partners", "random", "--layouts", "cramped_room", "--episodes", "2",
+            "--horizon", "20", "--out", str(tmp_path / "eval"), "--no-progress", "--cache", str(tmp_path / "c")]
+    assert _cli(argv) == 0 and "games/s" in capsys.readouterr().out
+    assert _cli(argv) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 evaluation batches read from" in out and "games/s" not in out
+    assert _cli([*argv, "--no-cache"]) == 0 and "games/s" in capsys.readouterr().out
