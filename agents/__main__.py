@@ -75,32 +75,41 @@ def _parse_number(kind: type) -> Callable[[str], Any]:
     return parse
 
 
+DEFAULTS_ATTRIBUTE = "dataclass_option_defaults"
+
+
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, skip: Sequence[str] = (),
-                            defaults: dict[str, Any] | None = None, unset: Sequence[str] = ()) -> None:
+                            defaults: dict[str, Any] | None = None) -> None:
     """One ``--option`` per field of a config dataclass, with the field's docstring as help.
 
     Booleans get ``--name/--no-name``; ints accept scientific notation (``--steps 5e6``). Options
-    in ``unset`` stay out of the namespace unless given (their help still shows the default), so
-    the caller can tell a value asked for from a default, as ``--resume`` must.
+    stay out of the namespace unless given (their help still shows the default), so the caller can
+    tell a value asked for from a default, as ``--resume`` must: it keeps the run's own values.
     """
     docs = field_docs(cls)
     defaults = defaults or {}
     hints = {f.name: f for f in dataclasses.fields(cls)}
+    recorded = parser.__dict__.setdefault(DEFAULTS_ATTRIBUTE, {})
     for name, f in hints.items():
         if name in skip:
             continue
         default = defaults.get(name, f.default)
+        recorded[name] = default
         flag = "--" + name.replace("_", "-")
         help_text = docs.get(name, "") + f" (default: {default})"
         kind = type(default)
-        given_default = argparse.SUPPRESS if name in unset else default
         if kind is bool:
-            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=given_default,
-                                help=docs.get(name, ""))
+            parser.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                                help=help_text)
         elif kind in (int, float):
-            parser.add_argument(flag, dest=name, type=_parse_number(kind), default=given_default, help=help_text)
+            parser.add_argument(flag, dest=name, type=_parse_number(kind), default=argparse.SUPPRESS, help=help_text)
         else:
-            parser.add_argument(flag, dest=name, type=str, default=given_default, help=help_text)
+            parser.add_argument(flag, dest=name, type=str, default=argparse.SUPPRESS, help=help_text)
+
+
+def option_defaults(parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The defaults of the options ``add_dataclass_arguments`` added to ``parser`` (not in its namespace)."""
+    return dict(parser.__dict__.get(DEFAULTS_ATTRIBUTE, {}))
 
 
 def dataclass_from_args(cls: type, args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
@@ -116,10 +125,9 @@ def dataclass_from_args(cls: type, args: argparse.Namespace, base: dict[str, Any
 def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None]:
     def configure(parser: argparse.ArgumentParser) -> None:
         from agents.e3t import TrainConfig, algorithm_defaults
-        from agents.run_folder import resumable
 
         add_dataclass_arguments(parser, TrainConfig, skip=("algorithm",),
-                                defaults=algorithm_defaults(algorithm), unset=resumable(TrainConfig))
+                                defaults=algorithm_defaults(algorithm))
         parser.add_argument("--steps", dest="total_steps", type=_parse_number(int), default=argparse.SUPPRESS,
                             help="alias of --total-steps")
         parser.add_argument("--out", type=Path, required=True,
@@ -133,11 +141,12 @@ def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None
 
 def _run_train(algorithm: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        from agents.e3t import TrainConfig, train
+        from agents.e3t import TrainConfig, algorithm_defaults, train
         from agents.run_folder import RunFolderError, saved_settings
 
-        kept = saved_settings(args.out, TrainConfig) if args.resume else {}  # an option left out keeps the run's value
-        config = dataclasses.replace(dataclass_from_args(TrainConfig, args, kept), algorithm=algorithm)
+        # an option left out takes the algorithm's default, or on --resume the run's own value
+        base = {**algorithm_defaults(algorithm), **(saved_settings(args.out, TrainConfig) if args.resume else {})}
+        config = dataclasses.replace(dataclass_from_args(TrainConfig, args, base), algorithm=algorithm)
         try:
             result = train(config, out=args.out, resume=args.resume, progress=not args.no_progress)
         except RunFolderError as exc:

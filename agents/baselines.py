@@ -32,7 +32,7 @@ from agents.networks import NetworkConfig, PolicyNet
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
 from agents.overcooked.layouts import Layout, load_layout, parse_grid
 from agents.ppo import minibatch_indices, normalize, ppo_policy_loss, ppo_value_loss
-from agents.run_folder import RunFolderError, resumable, saved_settings
+from agents.run_folder import RunFolderError, saved_settings
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
 FINAL_FILE = "final.safetensors"
@@ -236,7 +236,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type[BaselineConf
             continue
         own = set(field_docs(klass)) - done
         add_dataclass_arguments(parser, klass, skip=[f.name for f in dataclasses.fields(klass) if f.name not in own],
-                                defaults=defaults, unset=resumable(cls))
+                                defaults=defaults)
         done |= own
     parser.add_argument("--steps", dest="total_steps", type=float, default=argparse.SUPPRESS,
                         help="alias of --total-steps")
@@ -247,8 +247,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type[BaselineConf
 
 
 def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
-    """The config the command line asks for; on ``--resume`` the run's own length and machine
-    settings stand in for the options not given."""
+    """The config the command line asks for; on ``--resume`` the run's own settings stand in for the
+    options not given."""
     names = {f.name for f in dataclasses.fields(cls)}
     values = {k: v for k, v in vars(args).items() if k in names}
     if getattr(args, "resume", False):

@@ -36,16 +36,17 @@ def resumable(cls: type) -> tuple[str, ...]:
 
 
 def saved_settings(out: Path, cls: type) -> dict[str, Any]:
-    """The resumable settings of the run in ``out`` (empty if it has no config.json).
+    """Every setting of ``cls`` saved in the run in ``out`` (empty if it has no config.json).
 
-    The command line starts a ``--resume`` from these, so an option left out keeps the run's value
-    (its precision, its length) instead of falling back to the default.
+    The command line starts a ``--resume`` from these, so an option left out keeps the run's value (its
+    layout, its precision, its length) instead of falling back to the default, and ``open_run`` warns
+    only about options that were given and cannot change.
     """
     path = Path(out) / CONFIG_FILE
     if not path.is_file():
         return {}
     saved = json.loads(path.read_text())
-    return {k: saved[k] for k in resumable(cls) if k in saved}
+    return {f.name: saved[f.name] for f in dataclasses.fields(cls) if f.name in saved}
 
 
 def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | None]:

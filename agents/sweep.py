@@ -318,7 +318,7 @@ def differences_from_plan(run: Run, config: SweepConfig) -> list[str]:
     a word. A setting the checkpoint does not record was added since, with a default that keeps the
     old behaviour, so the run counts as having had that default.
     """
-    from agents.__main__ import parse_command
+    from agents.__main__ import option_defaults, parse_command
 
     path = config.shipped / f"{run.name}.safetensors"
     if not path.is_file():
@@ -328,13 +328,14 @@ def differences_from_plan(run: Run, config: SweepConfig) -> list[str]:
     except CheckpointError:
         return []
     _, parser, args = parse_command(run.argv)
-    planned_steps = int(getattr(args, "ego_steps", 0) or args.total_steps)  # MEP's ego, else the one policy
+    defaults = option_defaults(parser)
+    plan = {**defaults, **vars(args)}  # what the run's command trains: its options over their defaults
+    planned_steps = int(plan.get("ego_steps", 0) or plan["total_steps"])  # MEP's ego, else the one policy
     differs = [f"steps {header.steps:,} < {planned_steps:,}"] if header.steps < planned_steps else []
-    for name, planned in sorted(vars(args).items()):
-        if name in MACHINE_SETTINGS or name == "ego_steps":
+    for name, planned in sorted(plan.items()):
+        if name in MACHINE_SETTINGS or name == "ego_steps":  # the ego's length: compared above
             continue
-        default = parser.get_default(name)  # --out and the like: None; resumable settings: SUPPRESS
-        shipped = header.config.get(name, None if default == argparse.SUPPRESS else default)
+        shipped = header.config.get(name, defaults.get(name))  # --out and the like: not config, None
         if shipped is not None and shipped != planned:
             differs.append(f"{name} {shipped!r}, plan {planned!r}")
     return differs

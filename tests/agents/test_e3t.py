@@ -1,4 +1,5 @@
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -343,3 +344,25 @@ def test_a_resume_keeps_the_runs_precision_and_length_unless_the_command_line_gi
     assert main([*common, "--out", str(fresh), "--steps", "80"]) == 0
     config = json.loads((fresh / "config.json").read_text())
     assert (config["precision"], config["checkpoint_minutes"]) == ("float32", 5.0)
+
+
+@pytest.mark.parametrize("algorithm", ["e3t", "sp"])
+def test_a_resume_keeps_every_setting_left_out_and_warns_only_about_a_given_one_that_cannot_change(
+        tmp_path, algorithm):
+    import warnings
+
+    from agents.__main__ import main
+
+    run = tmp_path / "run"
+    assert main(["train", algorithm, "--layout", "tiny", "--layout-grid", TINY_GRID, "--horizon", "30",
+                 "--num-envs", "4", "--num-steps", "20", "--steps", "80", "--epochs", "2", "--minibatches", "2",
+                 "--pred-epochs", "2", "--pred-minibatches", "2", "--seed", "7", "--no-progress",
+                 "--out", str(run)]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # layout, seed, sizes left out: the run's own, so nothing to warn about
+        assert main(["train", algorithm, "--resume", "--steps", "160", "--no-progress", "--out", str(run)]) == 0
+    saved = json.loads((run / "config.json").read_text())
+    assert (saved["layout"], saved["num_envs"], saved["total_steps"], saved["algorithm"]) == ("tiny", 4, 160, algorithm)
+    assert saved["eps"] == (0.5 if algorithm == "e3t" else 0.0)  # the algorithm's own default
+    with pytest.warns(UserWarning, match=r"ignoring the new values of \['seed'\]"):
+        assert main(["train", algorithm, "--resume", "--seed", "8", "--no-progress", "--out", str(run)]) == 0

@@ -146,6 +146,17 @@ def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_wit
     assert len(read_metrics(short / "metrics.csv")) == 3
 
 
+def test_a_mep_resume_keeps_every_setting_left_out(tmp_path):
+    import warnings
+
+    run = tmp_path / "run"
+    assert main(_tiny_args(run, "--ego-steps", "80")) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the tiny layout, its grid, the population: the run's own
+        assert main(["train", "mep", "--resume", "--ego-steps", "160", "--no-progress", "--out", str(run)]) == 0
+    assert len(read_metrics(run / "metrics.csv")) == 2 and len(read_metrics(run / "population_metrics.csv")) == 2
+
+
 def test_without_the_initial_weights_the_ego_trains_against_the_later_snapshots_only(tmp_path):
     from agents.mep import ego_pool
 
