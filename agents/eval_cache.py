@@ -29,6 +29,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from agents.checkpoint import file_sha256
 from agents.overcooked.layouts import Layout
 from agents.policy import ScriptedPolicy
 
@@ -55,11 +56,8 @@ def code_digest() -> str:
 
 @cache
 def _file_digest(path: str, size: int, mtime_ns: int) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    """``file_sha256`` once per file version (size and mtime are part of the cache key, not used)."""
+    return file_sha256(path)
 
 
 def contestant_identity(path: str | None, policy: object) -> str | None:
