@@ -4,8 +4,9 @@
 finished (their folder holds ``final.safetensors``), resumes stopped ones (``resume.pt``) and
 starts the rest, each as one Ray task on a local Ray instance (or the cluster given by
 ``--address``). When every run is done it hands the final checkpoints to the evaluation
-harness. ``--ship`` copies what ran into ``agents/checkpoints/`` (finished checkpoints, and the
-resumable state of runs a signal stopped, under ``partial/``). ``--no-ray`` runs the same plan
+harness. ``--ship`` copies what ran into the config's ``shipped`` folder (``agents/checkpoints/``
+unless it says otherwise: finished checkpoints, and the resumable state of runs a signal stopped,
+under ``partial/``). ``--no-ray`` runs the same plan
 serially in this process (no Ray needed), and a run stopped by SIGTERM ends it; ``--only
 'e3t_*'`` (repeatable, shell-style patterns on run names) runs part of the plan, to split a sweep
 across shells or machines. Each run is trained under a lock (``OUT/.<run name>.lock``), so two
@@ -439,8 +440,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="print the plan and each run's status, run nothing")
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation at the end")
     parser.add_argument("--ship", action="store_true",
-                        help="ship what ran to agents/checkpoints/ (finished checkpoints; a stopped run's resumable "
-                             "state under partial/, which the next session's sweep resumes)")
+                        help="ship what ran to the config's shipped folder, agents/checkpoints/ by default (finished "
+                             "checkpoints; a stopped run's resumable state under partial/, which the next "
+                             "session's sweep resumes)")
     parser.add_argument("--only", action="append", default=[], metavar="PATTERN",
                         help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
     parser.add_argument("--retrain", action="append", default=[], metavar="PATTERN",
@@ -479,15 +481,13 @@ def run(args: argparse.Namespace) -> int:
         return execute_with_ray(todo, cfg, on_done, address=args.address)
 
     executor: Executor = execute_serially if args.no_ray else ray_executor
-    from agents.e3t import SHIPPED_DIR
-
     summary = run_sweep(config, executor=executor, evaluate=not args.no_evaluate, only=args.only,
-                        ship_to=SHIPPED_DIR if args.ship else None, retrain=args.retrain)
+                        ship_to=config.shipped if args.ship else None, retrain=args.retrain)
     print(f"{summary['runs']} runs: {summary['skipped']} already finished, {summary['ran']} run now, "
           f"{len(summary['failed'])} failed {summary['failed'] or ''}, {len(summary['stopped'])} stopped "
           f"{summary['stopped'] or ''}" + (f", {len(summary['busy'])} busy in another sweep {summary['busy']}"
                                            if summary["busy"] else "")
           + (f", {len(summary['not_started'])} not started after the stop" if summary["not_started"] else ""))
     if summary.get("shipped"):
-        print(f"shipped to {SHIPPED_DIR}: {', '.join(summary['shipped'])}")
+        print(f"shipped to {config.shipped}: {', '.join(summary['shipped'])}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

@@ -345,3 +345,25 @@ def test_args_by_layout_reach_only_the_runs_on_that_layout(tmp_path):
     assert all("--ego-steps" in a for a in argv.values())
     with pytest.raises(SweepConfigError, match="args_by_layout: unknown layout 'nowhere'"):
         _config(tmp_path, methods=[{"name": "mep", "args_by_layout": {"nowhere": ["--x"]}}])
+
+
+def test_ship_copies_into_the_configs_shipped_folder(tmp_path, monkeypatch):
+    """An experiment sweep names its own shipped folder, so its agents stay out of agents/checkpoints."""
+    import agents.sweep as sweep
+    from agents.__main__ import main
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "experiments"}"\n'
+                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+
+    def fake_train(argv):
+        folder = Path(argv[argv.index("--out") + 1])
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / FINAL_FILE).write_bytes(b"done")
+        return 0
+
+    directories: list[Path] = []
+    monkeypatch.setattr(sweep, "_run_in_process", fake_train)
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: directories.append(directory))
+    assert main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"]) == 0
+    assert directories == [tmp_path / "experiments"]
