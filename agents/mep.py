@@ -37,7 +37,13 @@ from agents.baselines import (
 )
 from agents.checkpoint import read_header
 from agents.partner_pool import train_against_pool
-from agents.population_loop import POOL_DIR, snapshot_path, snapshot_updates, train_population
+from agents.population_loop import (
+    POOL_DIR,
+    restore_initial_snapshots,
+    snapshot_path,
+    snapshot_updates,
+    train_population,
+)
 from agents.population_loop import STAGE as POPULATION_STAGE
 from agents.run_folder import CONFIG_FILE, RESUMABLE_SETTINGS, RunFolderError, open_run
 
@@ -202,6 +208,7 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
             if max_updates <= 0:
                 return RunResult(checkpoint=None, metrics=histories["population"][-1], histories=histories, done=False)
     earlier = json.loads((out / POPULATION_FILE).read_text())["wall_s"]
+    restore_initial_snapshots(out, config, pool_paths(out), config.population)  # archives leave them out
     partners = [load_plain_net(p, layout=config.layout) for p in ego_pool(out, config)]
     result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
                                 alpha=config.alpha, return_window=config.return_window, saved=saved,

@@ -47,6 +47,7 @@ from agents.e3t import StopRequest, append_csv
 from agents.networks import PolicyNet, set_precision
 from agents.overcooked.encoding import LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, Engine, State
+from agents.overcooked.layouts import Layout
 from agents.population import population_entropy_bonus
 from agents.ppo import (
     RolloutBuffer,
@@ -109,6 +110,37 @@ def snapshot_updates(fractions: str, num_updates: int) -> list[int]:
 
 def snapshot_path(out: Path, member: int, update: int) -> Path:
     return out / POOL_DIR / f"member{member}_u{update:05d}.safetensors"
+
+
+def initial_member_nets(config: BaselineConfig, layout: Layout, size: int) -> list[PolicyNet]:
+    """The members' weights before training: a function of ``config.seed`` alone (torch's global generator
+    seeded with it, then one ``PolicyNet`` per member), so the initial snapshots can be rebuilt."""
+    torch.manual_seed(config.seed)
+    net_config = plain_network_config(config, layout)
+    return [PolicyNet(net_config) for _ in range(size)]
+
+
+def write_snapshot(out: Path, *, config: BaselineConfig, net: PolicyNet, member: int, update: int,
+                   metrics: dict[str, float]) -> Path:
+    return write_plain_checkpoint(snapshot_path(out, member, update), config=config, net=net,
+                                  steps=update * config.batch_size, metrics={**metrics, "member": float(member)})
+
+
+def restore_initial_snapshots(out: Path, config: BaselineConfig, snapshots: Sequence[Path],
+                              population: int) -> list[Path]:
+    """Rebuild the initial-weight snapshots (update 0) among ``snapshots`` that ``out`` lacks; returns them.
+
+    Why: they are derivable from the seed (``initial_member_nets``), so the committed archives of
+    finished runs leave them out. The global generators are left as they were."""
+    missing = {k: path for k in range(population)
+               if (path := snapshot_path(out, k, 0)) in set(snapshots) and not path.is_file()}
+    if not missing:
+        return []
+    with torch.random.fork_rng(devices=[]):
+        nets = initial_member_nets(config, make_layout(config), population)
+    for k in missing:
+        write_snapshot(out, config=config, net=nets[k], member=k, update=0, metrics={})
+    return list(missing.values())
 
 
 def member_blocks(size: int, envs_per_member: int) -> list[slice]:
@@ -181,8 +213,7 @@ def train_population(config: BaselineConfig, *, out: Path, population: int, entr
 
     # --- networks ------------------------------------------------------------------------------
     generator = seed_everything(config.seed)
-    net_config = plain_network_config(config, layout)
-    nets = [PolicyNet(net_config) for _ in range(size)]
+    nets = initial_member_nets(config, layout, size)
     set_precision(nets, config.precision)
     optimizers = [torch.optim.Adam(net.parameters(), lr=config.lr, eps=config.adam_eps) for net in nets]
     pop = Population(nets=nets, optimizers=optimizers, hypers=[initial_hypers(config) for _ in range(size)],
@@ -221,9 +252,7 @@ def train_population(config: BaselineConfig, *, out: Path, population: int, entr
     def take_snapshots(metrics: dict[str, float]) -> None:
         if update in snapshots_at:
             for k in range(size):
-                path = snapshot_path(out, k, update)
-                write_plain_checkpoint(path, config=config, net=nets[k], steps=update * config.batch_size,
-                                       metrics={**metrics, "member": float(k)})
+                path = write_snapshot(out, config=config, net=nets[k], member=k, update=update, metrics=metrics)
                 if path not in snapshots:
                     snapshots.append(path)
 

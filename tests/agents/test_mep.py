@@ -13,13 +13,13 @@ import agents
 from agents.__main__ import main
 from agents.checkpoint import read_header
 from agents.e3t import read_metrics
-from agents.mep import MEPConfig, train
+from agents.mep import MEPConfig, pool_paths, train
 from agents.networks import NetworkConfig, PolicyNet
 from agents.overcooked import Engine, parse_grid
 from agents.overcooked.encoding import LosslessEncoder
 from agents.partner_pool import PartnerReturns
 from agents.policy import PolicySession
-from agents.population_loop import act_population
+from agents.population_loop import act_population, restore_initial_snapshots
 from tests.agents.conftest import TINY_GRID
 
 TINY = parse_grid(TINY_GRID.split("/"), name="tiny")
@@ -144,6 +144,34 @@ def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_wit
         torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
     assert main([*_tiny_args(short), "--resume"]) == 0  # --ego-steps not given: the run keeps its 240
     assert len(read_metrics(short / "metrics.csv")) == 3
+
+
+def test_an_archived_run_without_its_initial_snapshots_rebuilds_them_and_trains_the_same_ego(tmp_path):
+    """The run_state archives leave out the initial weights (a function of the seed) and the ego checkpoints."""
+    assert main(_tiny_args(tmp_path / "long", "--ego-steps", "240")) == 0
+    assert main(_tiny_args(tmp_path / "short", "--ego-steps", "80")) == 0
+    short = tmp_path / "short"
+    initial = sorted((short / "pool").glob("*_u00000.safetensors"))
+    originals = {p.name: load_file(str(p)) for p in initial}
+    assert len(initial) == 3
+    for path in [*initial, short / "final.safetensors", short / "checkpoint.safetensors"]:
+        path.unlink()
+    rng = torch.random.get_rng_state()
+    rebuilt = restore_initial_snapshots(short, MEPConfig(**json.loads((short / "config.json").read_text())),
+                                        pool_paths(short), population=3)
+    assert sorted(rebuilt) == initial and torch.equal(rng, torch.random.get_rng_state())
+    for path in initial:
+        tensors = load_file(str(path))
+        assert tensors.keys() == originals[path.name].keys()
+        assert all(torch.equal(tensors[k], originals[path.name][k]) for k in tensors)
+        assert read_header(path).steps == 0 and read_header(path).metrics == {"member": float(path.name[6])}
+    for path in initial:  # and a resume rebuilds them itself
+        path.unlink()
+    assert main([*_tiny_args(short), "--resume", "--ego-steps", "240"]) == 0
+    assert all(p.is_file() for p in initial)
+    a, b = load_file(str(tmp_path / "long" / "final.safetensors")), load_file(str(short / "final.safetensors"))
+    for key in a:  # the ego trained against the rebuilt pool is the one trained against the original
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
 
 
 def test_a_mep_resume_keeps_every_setting_left_out(tmp_path):
