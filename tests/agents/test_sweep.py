@@ -15,6 +15,14 @@ CONFIG = {
 }
 
 
+def _finish_run(argv) -> Path:
+    """What a training command that completes leaves: its run folder with the final checkpoint."""
+    folder = Path(argv[argv.index("--out") + 1])
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / FINAL_FILE).write_bytes(b"done")
+    return folder
+
+
 def _config(tmp_path: Path, **changes):
     data = {**CONFIG, "out": str(tmp_path / "sweep"), "shipped": str(tmp_path / "shipped"), **changes}
     return parse_sweep_config(data)
@@ -238,9 +246,7 @@ def test_a_serial_sweep_ships_each_finished_run_before_starting_the_next(tmp_pat
 
     def fake_train(argv):
         shipped_when_started.append(list(shipped))
-        folder = Path(argv[argv.index("--out") + 1])
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / FINAL_FILE).write_bytes(b"done")
+        _finish_run(argv)
         return 0
 
     monkeypatch.setattr(sweep, "_run_in_process", fake_train)
@@ -272,10 +278,7 @@ def test_two_sweeps_over_one_plan_share_its_runs_instead_of_both_training_one(tm
     started: list[str] = []
 
     def fake_train(argv):
-        folder = Path(argv[argv.index("--out") + 1])
-        started.append(folder.name)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / FINAL_FILE).write_bytes(b"done")
+        started.append(_finish_run(argv).name)
         return 0
 
     shipped: list[str] = []
@@ -355,11 +358,8 @@ def test_ship_copies_into_the_configs_shipped_folder(tmp_path, monkeypatch):
     path = tmp_path / "sweep.toml"
     path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "experiments"}"\n'
                     'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
-
     def fake_train(argv):
-        folder = Path(argv[argv.index("--out") + 1])
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / FINAL_FILE).write_bytes(b"done")
+        _finish_run(argv)
         return 0
 
     directories: list[Path] = []
