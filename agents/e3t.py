@@ -906,17 +906,20 @@ MANIFEST_NAME = "manifest.json"
 METRICS_DIR = "metrics"
 
 
-def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
+def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR, partial: Path | None = None) -> Path:
     """Copy a run's final checkpoint to ``directory/<name>.safetensors`` (and its metrics.csv to
     ``directory/metrics/<name>.csv``) and record it in the manifest (name, algorithm, layout, seed,
     steps, metrics, sha256); a run that has not finished ships its latest checkpoint and resume state
-    to ``directory/partial/<name>/`` instead (and, while a finished agent of that name is shipped,
-    leaves its manifest entry alone: the run is retraining it)."""
+    to ``partial/<name>/`` instead (``partial`` defaults to ``directory/partial``, where a sweep
+    resumes from; while a finished agent of that name is shipped, its manifest entry is left alone:
+    the run is retraining it)."""
+    import os
     import shutil
 
     from agents.checkpoint import file_sha256, read_header
 
     run = Path(run)
+    partial = directory / "partial" if partial is None else Path(partial)
     final = run / FINAL_FILE
     if final.is_file():
         dest = directory / f"{name}.safetensors"
@@ -925,9 +928,9 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
         if (run / "metrics.csv").is_file():  # the training curves `python -m agents figures` draws
             (directory / METRICS_DIR).mkdir(exist_ok=True)
             shutil.copyfile(run / "metrics.csv", directory / METRICS_DIR / f"{name}.csv")
-        shutil.rmtree(directory / "partial" / name, ignore_errors=True)  # superseded by the finished run
+        shutil.rmtree(partial / name, ignore_errors=True)  # superseded by the finished run
     else:  # everything the run needs to resume (MEP's stage 1 has no checkpoint yet, but pool snapshots)
-        dest_dir = directory / "partial" / name
+        dest_dir = partial / name
         if dest_dir.resolve() != run.resolve():  # a run resumed in place is already there
             shutil.rmtree(dest_dir, ignore_errors=True)
             shutil.copytree(run, dest_dir, ignore=shutil.ignore_patterns("tb", "*.tmp"))
@@ -936,16 +939,17 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR) -> Path:
             return dest  # a retrain in progress (sweep --retrain): the manifest goes on describing the agent in use
     if dest.is_file():
         header = read_header(dest)
-        entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": header.algorithm,
+        entry = {"name": name, "file": os.path.relpath(dest, directory), "algorithm": header.algorithm,
                  "layout": header.layout, "seed": header.config.get("seed"), "steps": header.steps,
                  "finished": final.is_file(), "metrics": header.metrics, "sha256": file_sha256(dest)}
     else:
         config = json.loads((run / "config.json").read_text())
         dest = dest_dir / RESUME_FILE
-        entry = {"name": name, "file": str(dest.relative_to(directory)), "algorithm": config.get("algorithm"),
+        entry = {"name": name, "file": os.path.relpath(dest, directory), "algorithm": config.get("algorithm"),
                  "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
                  "metrics": {}, "sha256": file_sha256(dest)}
     manifest = directory / MANIFEST_NAME
+    directory.mkdir(parents=True, exist_ok=True)  # stopped state may lie outside it
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)
         entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}

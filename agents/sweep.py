@@ -406,7 +406,7 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
         from agents.e3t import ship_run
 
         if ship_to is not None and run.status() != "new":
-            ship_run(run.folder, name=run.name, directory=ship_to)
+            ship_run(run.folder, name=run.name, directory=ship_to, partial=config.partial)
             shipped.append(run.name)
 
     codes = executor(todo, config, ship) if todo else []

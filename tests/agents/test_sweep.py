@@ -1,4 +1,5 @@
 import dataclasses
+import shutil
 from pathlib import Path
 
 import pytest
@@ -229,7 +230,7 @@ def test_a_run_stopped_by_a_signal_ends_a_serial_sweep_and_ships_its_state(tmp_p
 
     shipped: list[str] = []
     monkeypatch.setattr(sweep, "_run_in_process", fake_train)
-    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory, partial: shipped.append(name))
     summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
     assert started == ["sp_cramped_room_s0"]  # the next runs were not started into a dying session
     assert summary["stopped"] == ["sp_cramped_room_s0"]
@@ -250,7 +251,7 @@ def test_a_serial_sweep_ships_each_finished_run_before_starting_the_next(tmp_pat
         return 0
 
     monkeypatch.setattr(sweep, "_run_in_process", fake_train)
-    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory, partial: shipped.append(name))
     summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
     assert shipped_when_started == [[], ["sp_cramped_room_s0"]]
     assert summary["shipped"] == shipped == ["sp_cramped_room_s0", "sp_cramped_room_s1"]
@@ -283,7 +284,7 @@ def test_two_sweeps_over_one_plan_share_its_runs_instead_of_both_training_one(tm
 
     shipped: list[str] = []
     monkeypatch.setattr(sweep, "_run_in_process", fake_train)
-    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: shipped.append(name))
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory, partial: shipped.append(name))
     first = expand(config)[0]
     sweep.lock_path(first).parent.mkdir(parents=True)
     with sweep.lock_path(first).open("w") as other_sweep:  # another sweep is training s0
@@ -364,6 +365,48 @@ def test_ship_copies_into_the_configs_shipped_folder(tmp_path, monkeypatch):
 
     directories: list[Path] = []
     monkeypatch.setattr(sweep, "_run_in_process", fake_train)
-    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory: directories.append(directory))
+    monkeypatch.setattr("agents.e3t.ship_run",
+                        lambda folder, *, name, directory, partial: directories.append(directory))
     assert main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"]) == 0
     assert directories == [tmp_path / "experiments"]
+
+
+def test_a_stopped_run_ships_its_state_to_the_configs_partial_folder_and_resumes_from_there(tmp_path, monkeypatch):
+    """A config whose ``partial`` key points away from SHIPPED/partial keeps stopped state where the next
+    sweep looks for it."""
+    import json
+
+    import agents.sweep as sweep
+    from agents.__main__ import main
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\n'
+                    f'partial = "{tmp_path / "state"}"\n'
+                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+
+    def stop_train(argv):  # a run a signal stopped: resume state, no final checkpoint
+        folder = Path(argv[argv.index("--out") + 1])
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / RESUME_FILE).write_bytes(b"state")
+        (folder / "config.json").write_text(json.dumps({"algorithm": "sp", "layout": "cramped_room", "seed": 0}))
+        return 0
+
+    monkeypatch.setattr(sweep, "_run_in_process", stop_train)
+    main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"])
+    assert (tmp_path / "state" / "sp_cramped_room_s0" / RESUME_FILE).read_bytes() == b"state"
+    assert not (tmp_path / "shipped" / "partial").exists()
+    entry, = json.loads((tmp_path / "shipped" / "manifest.json").read_text())["models"]
+    assert (tmp_path / "shipped" / entry["file"]).resolve() == (tmp_path / "state" / "sp_cramped_room_s0" / RESUME_FILE)
+
+    shutil.rmtree(tmp_path / "sweep")  # a fresh machine: only the shipped and partial folders landed
+    resumed: list[tuple[str, ...]] = []
+
+    def resume_train(argv):
+        folder = Path(argv[argv.index("--out") + 1])
+        resumed.append((*argv, (folder / RESUME_FILE).read_text()))
+        return 0
+
+    monkeypatch.setattr(sweep, "_run_in_process", resume_train)
+    main(["sweep", str(path), "--no-ray", "--no-evaluate"])
+    (argv_and_state,) = resumed
+    assert "--resume" in argv_and_state and argv_and_state[-1] == "state"
