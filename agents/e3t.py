@@ -137,6 +137,12 @@ class TrainConfig:
     """Steps over which the shaped-reward weight anneals linearly from 1 to 0."""
     eps: float = 0.5
     """Mixture-partner weight of the uniform policy (0 = the partner network alone)."""
+    random_hold: float = 1.0
+    """Mean length in steps of the partner's stretches (geometric): each stretch it either follows its
+    network or repeats one uniform action, the latter with probability eps, so eps stays the share of
+    random steps. 1 redraws every step: the paper's mixture. A partner that redraws every step mostly
+    dithers in place; one that holds an action walks off and stands in the way, as a distracted person
+    does (an experiment, ``agents/sweeps/e3t_counter_circuit_hold.toml``)."""
     partner_tau: float = 0.1
     """Soft-update rate of the partner copy after each update (1.0 = the partner is the ego)."""
     use_predictor: bool = True
@@ -213,6 +219,20 @@ def mixture_probs(partner_logits: torch.Tensor, *, eps: float) -> torch.Tensor:
 
 # ----------------------------------------------------------------------------------------------
 # Playing policies (what checkpoints load into).
+
+
+def held_random_actions(network_probs: torch.Tensor, held: torch.Tensor, *, eps: float, hold: float,
+                        generator: torch.Generator) -> torch.Tensor:
+    """The ``random_hold`` partner's actions, updating ``held`` in place: (N,) the action of each game's
+    current random stretch, -1 while it follows the network. A stretch ends with probability 1 / hold;
+    the next is random with probability eps."""
+    n = network_probs.shape[0]
+    redraw = torch.rand(n, generator=generator) < 1.0 / hold
+    random_stretch = torch.rand(n, generator=generator) < eps
+    uniform = torch.randint(NUM_ACTIONS, (n,), generator=generator)
+    held.copy_(torch.where(redraw, torch.where(random_stretch, uniform, -1), held))
+    from_network = categorical_sample(network_probs, generator=generator)
+    return torch.where(held >= 0, held, from_network)
 
 
 def choose_actions(probs: torch.Tensor, *, deterministic: bool, generator: torch.Generator | None) -> torch.Tensor:
@@ -495,6 +515,8 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     out = Path(out)
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {config.algorithm!r}; known: {', '.join(ALGORITHMS)}")
+    if config.random_hold < 1:
+        raise ValueError(f"random_hold is a mean stretch length in steps, at least 1; got {config.random_hold}")
     config, saved = open_run(config, out, resume)
     torch.set_num_threads(config.threads)
 
@@ -524,6 +546,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     state = engine.reset(n)
     prefix_obs = torch.zeros((k, n, *obs_shape))  # the ego's views at the k steps before the rollout
     prefix_act = torch.full((k, n), -1, dtype=torch.long)  # the partner's actions at those steps
+    held = torch.full((n,), -1, dtype=torch.long)  # the random_hold partner's stretch (-1: its network)
     ep_sparse = np.zeros(n)
     ep_shaped = np.zeros(n)
     global_step, update, wall_before = 0, 0, 0.0
@@ -537,6 +560,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
         generator.set_state(saved["generator"])
         state = State(*(a.numpy().copy() for a in saved["engine_state"]))
         prefix_obs, prefix_act = saved["prefix_obs"], saved["prefix_act"]
+        held = saved.get("held", held)
         ep_sparse, ep_shaped = saved["ep_sparse"].numpy().copy(), saved["ep_shaped"].numpy().copy()
         global_step, update, wall_before = int(saved["global_step"]), int(saved["update"]), float(saved["wall"])
 
@@ -561,7 +585,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
             "policy": policy_net.state_dict(), "partner": partner_net.state_dict(),
             "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
             "engine_state": [torch.from_numpy(a.copy()) for a in state.arrays()],
-            "prefix_obs": prefix_obs, "prefix_act": prefix_act,
+            "prefix_obs": prefix_obs, "prefix_act": prefix_act, "held": held,
             "ep_sparse": torch.from_numpy(ep_sparse), "ep_shaped": torch.from_numpy(ep_shaped),
             "global_step": global_step, "update": update, "wall": wall_before + time.perf_counter() - start,
         }
@@ -616,11 +640,17 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
                     partner_logits, _ = partner_net(partner_obs, partner_input)
                 logp_all = torch.log_softmax(logits, dim=1)
                 action = categorical_sample(logp_all.exp(), generator=generator)
-                partner_probs = mixture_probs(partner_logits, eps=config.eps)
-                partner_action = categorical_sample(partner_probs, generator=generator)
+                if config.random_hold > 1:
+                    partner_action = held_random_actions(torch.softmax(partner_logits, dim=1), held, eps=config.eps,
+                                                         hold=config.random_hold, generator=generator)
+                    partner_probs = None  # it has a memory: no per-step distribution bounds a predictor
+                else:
+                    partner_probs = mixture_probs(partner_logits, eps=config.eps)
+                    partner_action = categorical_sample(partner_probs, generator=generator)
                 if predictor is not None:
                     pred_hits += int((pred_logits.argmax(dim=1) == partner_action).sum())
-                    pred_ceiling += float(partner_probs.max(dim=1).values.sum())
+                    pred_ceiling += (float(partner_probs.max(dim=1).values.sum()) if partner_probs is not None
+                                     else math.nan)
                     ring = torch.cat([ring[:, 1:], predictor.pair(emb, partner_action).unsqueeze(1)], dim=1)
                 t2 = time.perf_counter()
                 timing["forward"] += t2 - t1

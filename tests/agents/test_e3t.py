@@ -12,6 +12,7 @@ from agents.e3t import (
     TrainConfig,
     algorithm_defaults,
     append_csv,
+    held_random_actions,
     mixture_probs,
     random_partner_input,
     read_metrics,
@@ -41,6 +42,27 @@ def test_mixture_partner_samples_follow_its_distribution():
     assert freq[1:].min() > 0.05  # the uniform half keeps every action alive
 
 
+def test_a_holding_partner_repeats_one_random_action_per_stretch_and_keeps_eps_random_steps():
+    n, steps, eps, hold = 2_000, 200, 0.5, 4.0
+    network = torch.zeros((n, 6))
+    network[:, 0] = 1.0  # the network always plays action 0
+    held = torch.full((n,), -1, dtype=torch.long)
+    gen = torch.Generator().manual_seed(3)
+    actions, stretches = [], []
+    for _ in range(steps):
+        actions.append(held_random_actions(network, held, eps=eps, hold=hold, generator=gen))
+        stretches.append(held.clone())
+    action, stretch = torch.stack(actions), torch.stack(stretches)
+    random = stretch >= 0
+    assert random[20:].float().mean() == pytest.approx(eps, abs=0.02)  # after the warm-up from "all network"
+    assert (action[random] == stretch[random]).all() and (action[~random] == 0).all()
+    assert torch.bincount(action[random], minlength=6).float().div(int(random.sum())).min() > 0.15
+    # A stretch ends with probability 1 / hold; the next one differs unless it is the same random action.
+    differs = (1 - eps) * eps + eps * ((1 - eps) + eps * 5 / 6)
+    changes = (stretch[21:] != stretch[20:-1]).float().mean()
+    assert changes == pytest.approx(differs / hold, abs=0.01)
+
+
 def test_partner_copy_reads_fresh_random_distributions():
     gen = torch.Generator().manual_seed(0)
     a, b = random_partner_input(4, generator=gen), random_partner_input(4, generator=gen)
@@ -66,11 +88,11 @@ def test_resume_of_an_empty_folder_is_refused(tmp_path):
         train(_tiny_config(), out=tmp_path / "nothing", resume=True, progress=False)
 
 
-@pytest.mark.parametrize("algorithm", ["e3t", "sp"])
-def test_resumed_run_equals_an_uninterrupted_run(tmp_path, algorithm):
+@pytest.mark.parametrize(("algorithm", "changes"), [("e3t", {}), ("sp", {}), ("e3t", {"random_hold": 8.0})])
+def test_resumed_run_equals_an_uninterrupted_run(tmp_path, algorithm, changes):
     # 3 updates of 20 steps with 30-step episodes: the stop falls inside an episode, so the
-    # partner history and the engine state must survive the resume too.
-    config = _tiny_config(**algorithm_defaults(algorithm))
+    # partner history, the holding partner's stretches and the engine state must survive the resume too.
+    config = _tiny_config(**algorithm_defaults(algorithm), **changes)
     whole = train(config, out=tmp_path / "whole", progress=False)
     train(config, out=tmp_path / "split", progress=False, max_updates=1)
     resumed = train(config, out=tmp_path / "split", resume=True, progress=False)
