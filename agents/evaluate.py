@@ -29,6 +29,10 @@ not change with what else is evaluated in the same call. Policies are loaded wit
 Cache: because of that, each (agent, partner, layout, seat, seed) batch is stored under ``--cache``
 (default ``runs/eval_cache``) and read back while its checkpoints, layout, settings and the game code
 are unchanged (``agents.eval_cache``); ``--no-cache`` replays everything.
+
+Workers: the batches the cache lacks are played by ``--workers`` forked processes (default: one per
+CPU this process may use). Each batch's games depend only on its own task, so the tables are the same
+for any number of workers.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -208,40 +214,84 @@ class Evaluation:
         return len(self.games) / self.seconds if self.seconds > 0 else math.inf
 
 
+def available_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def evaluate(tasks: Sequence[Task], *, episodes: int, horizon: int = DEFAULT_HORIZON,
              layout_objects: dict[str, Layout] | None = None, progress: bool = False,
-             cache: EvalCache | None = None) -> Evaluation:
+             cache: EvalCache | None = None, workers: int = 1) -> Evaluation:
     """Play each task's ``episodes`` games in one batch; returns the tidy per-game table.
 
     With ``cache``, a task whose checkpoints, layout, settings and game code are unchanged since it was
-    last played is read back instead of replayed (``agents.eval_cache``)."""
+    last played is read back instead of replayed (``agents.eval_cache``). With ``workers`` > 1 the
+    batches to play are shared among that many forked processes (where the platform can fork)."""
     from tqdm import tqdm
 
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     layout_objects = dict(layout_objects or {})
     engines: dict[str, Engine] = {}
-    games: list[pd.DataFrame] = []
-    handovers: list[pd.DataFrame] = []
+    for name in dict.fromkeys(t.layout for t in tasks):
+        layout = layout_objects.get(name) or load_layout(name)
+        engines[name] = Engine(layout, rules="paper", horizon=horizon, auto_reset=False)
     start = time.perf_counter()
-    for task in tqdm(tasks, desc="evaluate", unit="batch", disable=not progress):
-        if task.layout not in engines:
-            layout = layout_objects.get(task.layout) or load_layout(task.layout)
-            engines[task.layout] = Engine(layout, rules="paper", horizon=horizon, auto_reset=False)
-        engine = engines[task.layout]
-        key = _cache_key(cache, task, engine.layout, episodes=episodes, horizon=horizon)
+    frames: dict[int, tuple[pd.DataFrame, pd.DataFrame]] = {}
+    keys: dict[int, str] = {}
+    for i, task in enumerate(tasks):
+        key = _cache_key(cache, task, engines[task.layout].layout, episodes=episodes, horizon=horizon)
         entry = (cache.load(key, games_columns=GAME_COLUMNS, handovers_columns=HANDOVER_COLUMNS)
                  if cache is not None and key is not None else None)
-        if entry is None:
-            task_games, task_handovers = _play(task, engine, episodes)
-            if cache is not None and key is not None:
-                cache.store(key, task_games, task_handovers)
-        else:
-            task_games, task_handovers = _labelled(entry.games, task), _labelled(entry.handovers, task)
-        games.append(task_games)
-        handovers.append(task_handovers)
+        if entry is not None:
+            frames[i] = (_labelled(entry.games, task), _labelled(entry.handovers, task))
+        elif key is not None:
+            keys[i] = key
+    to_play = [i for i in range(len(tasks)) if i not in frames]
+    bar = tqdm(total=len(tasks), initial=len(frames), desc="evaluate", unit="batch", disable=not progress)
+    for i, played in _play_all(tasks, to_play, engines, episodes, workers):
+        frames[i] = played
+        if cache is not None and i in keys:
+            cache.store(keys[i], *played)
+        bar.update()
+    bar.close()
     seconds = time.perf_counter() - start
-    return Evaluation(_concat(games, GAME_COLUMNS), seconds, _concat(handovers, HANDOVER_COLUMNS))
+    return Evaluation(_concat([frames[i][0] for i in range(len(tasks))], GAME_COLUMNS), seconds,
+                      _concat([frames[i][1] for i in range(len(tasks))], HANDOVER_COLUMNS))
+
+
+# What forked workers play from: set before the pool forks, so tasks and policies are inherited, not pickled.
+_FORKED: tuple[Sequence[Task], dict[str, Engine], int] | None = None
+
+
+def _play_forked(i: int) -> tuple[int, tuple[pd.DataFrame, pd.DataFrame]]:
+    assert _FORKED is not None, "a worker forked without its tasks"
+    tasks, engines, episodes = _FORKED
+    return i, _play(tasks[i], engines[tasks[i].layout], episodes)
+
+
+def _start_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # the workers share the CPUs between them
+
+
+def _play_all(tasks: Sequence[Task], indices: list[int], engines: dict[str, Engine], episodes: int,
+              workers: int) -> Iterable[tuple[int, tuple[pd.DataFrame, pd.DataFrame]]]:
+    """(index, frames) for each of ``indices``, as they finish."""
+    workers = min(workers, len(indices))
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        for i in indices:
+            yield i, _play(tasks[i], engines[tasks[i].layout], episodes)
+        return
+    global _FORKED
+    _FORKED = (tasks, engines, episodes)
+    try:
+        with multiprocessing.get_context("fork").Pool(workers, initializer=_start_worker) as pool:
+            yield from pool.imap_unordered(_play_forked, indices)
+    finally:
+        _FORKED = None
 
 
 def _cache_key(cache: EvalCache | None, task: Task, layout: Layout, *, episodes: int, horizon: int) -> str | None:
@@ -494,6 +544,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--xp-normalise", choices=["max", "self", "none"], default="max",
                         help="cross-play heatmap normalisation (see crossplay_matrix)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--workers", type=int, default=available_cpus(),
+                        help="processes playing the batches the cache lacks (default: the CPUs this process "
+                             "may use, %(default)s here)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar (for logs)")
     parser.add_argument("--no-plots", action="store_true", help="CSV and tables only")
     parser.add_argument("--cache", type=Path, default=None,
@@ -513,6 +566,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         layouts = parse_layouts(args.layouts)
         seats = parse_seats(args.seats)
+        if args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {args.workers}")
         if args.from_games is None and not args.agents:
             raise ValueError("give --agents (checkpoint files or folders, h_proxy, bc_train, stay, random)")
         agents = resolve(args.agents, layouts=layouts) if args.from_games is None else []
@@ -539,7 +594,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         cache = None if args.no_cache else EvalCache(args.cache or default_cache())
         result = evaluate(tasks, episodes=args.episodes, horizon=args.horizon, progress=not args.no_progress,
-                          cache=cache)
+                          cache=cache, workers=args.workers)
         games, seconds, per_counter = result.games, result.seconds, result.handovers
         if cache is not None and cache.hits:
             print(f"{cache.hits} of {len(tasks)} evaluation batches read from {cache.root} (--no-cache to replay)")

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.e3t import MANIFEST_NAME, METRICS_DIR, SHIPPED_DIR, plot_runs
+from agents.evaluate import available_cpus
 from agents.overcooked.layouts import PAPER_LAYOUTS
 
 TRAINED_METHODS = ("e3t", "mep", "sp", "fcp", "pbt")
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     index = Index()
     models = shipped_models(args.checkpoints)
     layouts = [layout for layout in PAPER_LAYOUTS if any(m.layout == layout for m in models)]
-    common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress",
+    common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress", "--workers", str(args.workers),
               *(["--no-cache"] if args.no_cache else ["--cache", str(args.cache)] if args.cache else [])]
 
     if not args.skip_matrix:
@@ -212,5 +213,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="evaluation cache: games of unchanged agents are read back "
                              "(default: $E3T_EVAL_CACHE, else runs/eval_cache)")
     parser.add_argument("--no-cache", action="store_true", help="replay every evaluation game")
+    parser.add_argument("--workers", type=int, default=available_cpus(),
+                        help="processes playing evaluation batches (default: the CPUs this process may use, "
+                             "%(default)s here)")
     parser.add_argument("--skip-matrix", action="store_true", help="do not retrain the matrix game")
     parser.add_argument("--matrix-seeds", type=int, default=None, help="seeds per matrix-game method (default: 10)")

@@ -433,3 +433,22 @@ def test_hand_overs_are_credited_to_the_counter_and_averaged_over_seed_units() -
     assert "| j | stay | 0 | agent | 5.0 / 5.0 |" in text
     assert "| j | stay | 0 | partner |  |" in text
     assert handovers_markdown(rows.iloc[:0], result.games) == ""
+
+
+def test_forked_workers_play_the_same_games_in_the_same_order_as_one_process(tmp_path) -> None:
+    from agents.eval_cache import EvalCache
+    from agents.evaluate import resolve
+
+    agents = resolve(["agents/checkpoints/e3t_cramped_room_eps0.5_s0.safetensors", "random"], layouts=["cramped_room"])
+    partners = resolve(["h_proxy", "stay"], layouts=["cramped_room"])
+    tasks = plan(agents, partners, layouts=["cramped_room"], seats=(0, 1), seeds=(0,))
+    serial = evaluate(tasks, episodes=3, horizon=40)
+    cache = EvalCache(tmp_path / "cache")
+    forked = evaluate(tasks, episodes=3, horizon=40, workers=3, cache=cache)
+    pd.testing.assert_frame_equal(serial.games, forked.games)
+    pd.testing.assert_frame_equal(serial.handovers, forked.handovers)
+    assert serial.games["sparse_return"].sum() > 0  # the E3T agent and H_proxy cook in 40 steps
+    evaluate(tasks, episodes=3, horizon=40, workers=3, cache=cache)  # the workers' batches were stored
+    assert (cache.misses, cache.hits) == (len(tasks), len(tasks))
+    with pytest.raises(ValueError, match="workers"):
+        evaluate(tasks, episodes=3, workers=0)
