@@ -217,10 +217,6 @@ def mixture_probs(partner_logits: torch.Tensor, *, eps: float) -> torch.Tensor:
     return eps / NUM_ACTIONS + (1.0 - eps) * torch.softmax(partner_logits, dim=1)
 
 
-# ----------------------------------------------------------------------------------------------
-# Playing policies (what checkpoints load into).
-
-
 def held_random_actions(network_probs: torch.Tensor, held: torch.Tensor, *, eps: float, hold: float,
                         generator: torch.Generator) -> torch.Tensor:
     """The ``random_hold`` partner's actions, updating ``held`` in place: (N,) the action of each game's
@@ -233,6 +229,10 @@ def held_random_actions(network_probs: torch.Tensor, held: torch.Tensor, *, eps:
     held.copy_(torch.where(redraw, torch.where(random_stretch, uniform, -1), held))
     from_network = categorical_sample(network_probs, generator=generator)
     return torch.where(held >= 0, held, from_network)
+
+
+# ----------------------------------------------------------------------------------------------
+# Playing policies (what checkpoints load into).
 
 
 def choose_actions(probs: torch.Tensor, *, deterministic: bool, generator: torch.Generator | None) -> torch.Tensor:
