@@ -1,7 +1,7 @@
 """Pieces shared by the population baselines (MEP, FCP, PBT): config, PPO update, checkpoints, run folders.
 
 The baselines train plain ``PolicyNet`` policies (no partner-prediction module, no action input),
-exactly what ``train sp`` saves, so their checkpoints load through ``agents.e3t.policy_from_checkpoint``
+exactly what ``train sp`` saves, so their checkpoints load through ``agents.e3t_policy.policy_from_checkpoint``
 (``agents.checkpoint.POLICY_LOADERS`` maps "mep", "fcp" and "pbt" to it). The two training loops
 built on these pieces are ``agents.population_loop`` (a population of self-play-style members trained
 together: MEP stage 1, FCP's partners, PBT) and ``agents.partner_pool`` (an ego trained against a

@@ -31,11 +31,11 @@ HEADER_KEY = "e3t_header"
 KNOWN_ENCODINGS = (LOSSLESS_VERSION, FEATURES_VERSION)
 # algorithm -> "module:function(header, tensors) -> Policy"; each training script registers its own.
 POLICY_LOADERS: dict[str, str] = {
-    "e3t": "agents.e3t:policy_from_checkpoint",
-    "sp": "agents.e3t:policy_from_checkpoint",
-    "mep": "agents.e3t:policy_from_checkpoint",
-    "fcp": "agents.e3t:policy_from_checkpoint",
-    "pbt": "agents.e3t:policy_from_checkpoint",
+    "e3t": "agents.e3t_policy:policy_from_checkpoint",
+    "sp": "agents.e3t_policy:policy_from_checkpoint",
+    "mep": "agents.e3t_policy:policy_from_checkpoint",
+    "fcp": "agents.e3t_policy:policy_from_checkpoint",
+    "pbt": "agents.e3t_policy:policy_from_checkpoint",
     "bc": "agents.bc:policy_from_checkpoint",
 }
 

@@ -36,7 +36,7 @@ from agents.policy import ScriptedPolicy
 AGENTS_DIR = Path(__file__).resolve().parent
 # The code a game's outcome depends on; editing any of it invalidates every entry.
 CODE_FILES = ("overcooked/**/*.py", "play.py", "policy.py", "checkpoint.py", "networks.py", "evaluate.py",
-              "e3t.py", "bc.py", "eval_cache.py")
+              "e3t_policy.py", "bc.py", "eval_cache.py")
 CACHE_ENV = "E3T_EVAL_CACHE"  # where the commands' cache lives when --cache is not given (tests point it away)
 
 

@@ -7,7 +7,8 @@ import torch
 
 import agents
 from agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from agents.e3t import E3TPolicy, TrainConfig, write_policy_checkpoint
+from agents.e3t import TrainConfig, write_policy_checkpoint
+from agents.e3t_policy import E3TPolicy
 from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet
 from agents.overcooked import FEATURES_VERSION, Engine, LosslessEncoder, load_layout
 

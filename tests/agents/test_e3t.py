@@ -8,7 +8,6 @@ import torch
 from safetensors.torch import load_file
 
 from agents.e3t import (
-    E3TPolicy,
     TrainConfig,
     algorithm_defaults,
     append_csv,
@@ -18,6 +17,7 @@ from agents.e3t import (
     read_metrics,
     train,
 )
+from agents.e3t_policy import E3TPolicy
 from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet
 from agents.overcooked import Engine, LosslessEncoder, parse_grid
 from agents.ppo import categorical_sample

@@ -305,7 +305,7 @@ def test_a_wrong_layout_name_lists_the_valid_ones() -> None:
 
 
 def test_e3t_policies_play_the_same_games_batched_as_in_per_game_server_sessions() -> None:
-    e3t = pytest.importorskip("agents.e3t")
+    e3t = pytest.importorskip("agents.e3t_policy")
     networks = pytest.importorskip("agents.networks")
     import torch
 

@@ -84,7 +84,7 @@ def test_only_policies_with_act_many_are_batched():
 def test_games_of_one_e3t_agent_share_forward_passes_and_all_complete(sqlite_url, games):
     import torch
 
-    from agents.e3t import E3TPolicy
+    from agents.e3t_policy import E3TPolicy
     from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet
     from server.outbox import Outbox
     from server.protocol import ReadyMessage, RoundEndMessage
