@@ -149,14 +149,29 @@ def resolve(specs: Sequence[str], *, layouts: Sequence[str], agents: Sequence[Co
             out.extend(agents)
         else:
             out.extend(_checkpoint_contestant(p) for p in _checkpoint_files(spec))
-    seen: dict[tuple[str, str | None], str | None] = {}
-    for c in out:
+    unique: dict[tuple[str, str | None], Contestant] = {}
+    for c in _named_by_folder_where_names_clash(out):
         key = (c.name, c.layout)
-        if key in seen and seen[key] != c.path:
-            raise ValueError(f"two contestants are both called {c.name!r} on {c.layout}: {seen[key]} and {c.path}")
-        seen[key] = c.path
-    unique: dict[tuple[str, str | None], Contestant] = {(c.name, c.layout): c for c in out}
+        if key in unique and not _same_file(unique[key].path, c.path):
+            raise ValueError(f"two contestants are both called {c.name!r} on {c.layout}: "
+                             f"{unique[key].path} and {c.path}")
+        unique[key] = c
     return list(unique.values())
+
+
+def _named_by_folder_where_names_clash(contestants: list[Contestant]) -> list[Contestant]:
+    """Checkpoints of one name from different files become ``FOLDER/NAME`` (experiment folders ship
+    agents under the names of the shipped ones, and comparing them is one command)."""
+    paths: dict[tuple[str, str | None], set[Path]] = {}
+    for c in contestants:
+        if c.path is not None:
+            paths.setdefault((c.name, c.layout), set()).add(Path(c.path).resolve())
+    return [dataclasses.replace(c, name=f"{Path(c.path).parent.name}/{c.name}")
+            if c.path is not None and len(paths[(c.name, c.layout)]) > 1 else c for c in contestants]
+
+
+def _same_file(a: str | None, b: str | None) -> bool:
+    return a == b or (a is not None and b is not None and Path(a).resolve() == Path(b).resolve())
 
 
 def parse_layouts(names: Sequence[str]) -> list[str]:

@@ -381,6 +381,25 @@ def test_the_evaluate_command_rejects_a_wrong_layout_with_the_valid_ones(tmp_pat
     assert "known layouts: asymmetric_advantages" in capsys.readouterr().err
 
 
+def test_checkpoints_of_one_name_from_two_folders_are_told_apart_by_their_folder(tmp_path) -> None:
+    import shutil
+
+    from agents.evaluate import resolve
+
+    shipped = "agents/checkpoints/sp_cramped_room_s0.safetensors"
+    for folder in ("before", "after", "deep/after"):
+        (tmp_path / folder).mkdir(parents=True)
+        shutil.copyfile(shipped, tmp_path / folder / "sp_cramped_room_s0.safetensors")
+    before, after = tmp_path / "before", tmp_path / "after"
+    agents = resolve([str(before), str(after), shipped, f"{after}/../after/sp_cramped_room_s0.safetensors"],
+                     layouts=["cramped_room"])
+    assert sorted(a.name for a in agents) == ["after/sp_cramped_room_s0", "before/sp_cramped_room_s0",
+                                              "checkpoints/sp_cramped_room_s0"]  # the same file twice is one
+    assert [a.name for a in resolve([str(before)], layouts=["cramped_room"])] == ["sp_cramped_room_s0"]
+    with pytest.raises(ValueError, match="both called 'after/sp_cramped_room_s0'"):
+        resolve([str(after), str(tmp_path / "deep" / "after")], layouts=["cramped_room"])
+
+
 def test_the_committed_h_proxies_load_for_all_five_layouts_and_match_the_manifest() -> None:
     from agents.bc import CHECKPOINT_DIR, read_manifest
     from agents.checkpoint import file_sha256
