@@ -305,19 +305,19 @@ def test_a_wrong_layout_name_lists_the_valid_ones() -> None:
 
 
 def test_e3t_policies_play_the_same_games_batched_as_in_per_game_server_sessions() -> None:
-    e3t = pytest.importorskip("agents.e3t_policy")
+    e3t_policy = pytest.importorskip("agents.e3t_policy")
     networks = pytest.importorskip("agents.networks")
     import torch
 
     from agents.overcooked.encoding import LOSSLESS_CHANNELS
     torch.manual_seed(0)
     config = networks.NetworkConfig(in_channels=LOSSLESS_CHANNELS, height=TINY.height, width=TINY.width)
-    policy = e3t.E3TPolicy(policy_net=networks.PolicyNet(config), predictor=networks.PartnerPredictor(config),
-                           layout=TINY, deterministic=True)
+    policy = e3t_policy.E3TPolicy(policy_net=networks.PolicyNet(config), predictor=networks.PartnerPredictor(config),
+                                  layout=TINY, deterministic=True)
     engine = Engine(TINY, horizon=30, auto_reset=False)
     partner = CyclePolicy(COOK_CYCLE)
     batched = open_batched_session(policy, layout=TINY, seat=1, batch_size=3, seed=0)
-    assert isinstance(batched, e3t.E3TBatched)
+    assert isinstance(batched, e3t_policy.E3TBatched)
     runs = []
     for e3t_side in (Recording(batched), Recording(PerGameSessions(policy, layout=TINY, seat=1, batch_size=3,
                                                                    seed=0))):
