@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 FORMAT_VERSION = 1
 HEADER_KEY = "e3t_header"
 KNOWN_ENCODINGS = (LOSSLESS_VERSION, FEATURES_VERSION)
-# algorithm -> "module:function(header, tensors) -> Policy"; each training script registers its own.
+# algorithm -> "module:function(header, tensors) -> Policy": the module that plays that method's checkpoints.
 POLICY_LOADERS: dict[str, str] = {
     "e3t": "agents.e3t_policy:policy_from_checkpoint",
     "sp": "agents.e3t_policy:policy_from_checkpoint",
