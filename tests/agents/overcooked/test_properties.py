@@ -1,7 +1,7 @@
 """Invariants of the engine under random states and random play (hypothesis)."""
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.overcooked.engine import (
@@ -61,6 +61,7 @@ def test_players_never_overlap_or_leave_the_floor(key, seed):
 
 @settings(max_examples=40, deadline=None)
 @given(key=engine_keys, seed=seeds)
+@example(key=("asymmetric_advantages", "overcooked-ai"), seed=91)  # game 0 starts 6 steps before the horizon
 def test_objects_appear_only_at_dispensers_and_vanish_only_when_served(key, seed):
     engine = ENGINES[key]
     rng = np.random.default_rng(seed)
@@ -70,6 +71,9 @@ def test_objects_appear_only_at_dispensers_and_vanish_only_when_served(key, seed
         result = engine.step(state, actions)
         before, after = _inventory(engine, state), _inventory(engine, result.state)
         for b in range(8):
+            if result.done[b]:  # the horizon reset this game: it starts again with no objects at all
+                assert after[0][b] == 0 and after[1][b] == 0
+                continue
             took_onion = took_dish = served_onions = served = 0
             for i in range(2):
                 if actions[b, i] != INTERACT:
