@@ -229,6 +229,27 @@ def _run_ship(args: argparse.Namespace) -> int:
 COMMANDS[("ship",)] = Command(help="copy a run's checkpoint to agents/checkpoints/ with a manifest entry "
                                    "(unfinished runs: resumable state to partial/)",
                               configure=_configure_ship, run=_run_ship)
+def _configure_adopt(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", type=Path, help="folder an experiment sweep shipped to, e.g. agents/experiments/fc_tau1")
+    parser.add_argument("names", nargs="+", help="agents listed in its manifest.json, e.g. e3t_forced_coordination_eps0_s0")
+
+
+def _run_adopt(args: argparse.Namespace) -> int:
+    from agents.e3t import adopt_agents
+
+    try:
+        dests = adopt_agents(args.source, args.names)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for dest in dests:
+        print(f"adopted {dest}")
+    return 0
+
+
+COMMANDS[("adopt",)] = Command(help="copy an experiment's finished agents (file, curves, manifest entry) "
+                                    "into agents/checkpoints/, replacing those of the same names",
+                               configure=_configure_adopt, run=_run_adopt)
 COMMANDS[("plot",)] = Command(help="PNG of sparse return and partner-prediction accuracy against steps",
                               configure=_configure_plot, run=_run_plot)
 

@@ -725,16 +725,72 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR, partial: Pa
         entry = {"name": name, "file": os.path.relpath(dest, directory), "algorithm": config.get("algorithm"),
                  "layout": config.get("layout"), "seed": config.get("seed"), "steps": None, "finished": False,
                  "metrics": {}, "sha256": file_sha256(dest)}
+    _record_in_manifest(directory, [entry])
+    return dest
+
+
+def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]]) -> None:
+    """Add or replace entries of ``directory``'s manifest by name, under a lock and atomically."""
     manifest = directory / MANIFEST_NAME
     directory.mkdir(parents=True, exist_ok=True)  # stopped state may lie outside it
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)
         entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
-        entries[name] = entry
+        entries.update((e["name"], e) for e in new_entries)
         tmp = manifest.with_name(manifest.name + ".tmp")
         tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
         tmp.replace(manifest)
-    return dest
+
+
+def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPED_DIR) -> list[Path]:
+    """Copy finished agents that an experiment sweep shipped to ``source`` (its checkpoints, curves
+    and manifest entries) into ``directory``, replacing the agents of those names there.
+
+    Why: an experiment's run folders stay on the machine that trained them, but what it shipped is
+    committed, so adopting its agents into the study must work from the shipped folder alone. Every
+    name is checked (listed in the manifest, finished, file present, sha256 as recorded) before
+    anything is copied, so a bad name leaves ``directory`` as it was."""
+    import os
+    import shutil
+
+    from agents.checkpoint import file_sha256
+
+    source, directory = Path(source), Path(directory)
+    manifest = source / MANIFEST_NAME
+    if not manifest.is_file():
+        raise FileNotFoundError(f"{source} has no {MANIFEST_NAME}: give the folder an experiment sweep shipped to")
+    entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]}
+    if not names:
+        raise ValueError(f"name the agents to adopt; {manifest} lists: {', '.join(sorted(entries))}")
+    if source.resolve() == directory.resolve():
+        raise ValueError(f"{source} is the destination itself")
+    adopted = []
+    for name in names:
+        if name not in entries:
+            raise ValueError(f"{manifest} has no agent {name!r}; it lists: {', '.join(sorted(entries))}")
+        entry = entries[name]
+        file = source / entry["file"]
+        if not entry.get("finished"):
+            raise ValueError(f"{name} in {manifest} is not finished (only finished agents are adopted)")
+        if not file.is_file():
+            raise FileNotFoundError(f"{file} (listed for {name} in {manifest}) is missing")
+        if file_sha256(file) != entry["sha256"]:
+            raise ValueError(f"{file} does not match the sha256 {manifest} records for {name}")
+        adopted.append(entry)
+    dests = []
+    for entry in adopted:
+        name = entry["name"]
+        dest = directory / f"{name}.safetensors"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source / entry["file"], dest)
+        curves = source / METRICS_DIR / f"{name}.csv"
+        if curves.is_file():
+            (directory / METRICS_DIR).mkdir(exist_ok=True)
+            shutil.copyfile(curves, directory / METRICS_DIR / f"{name}.csv")
+        entry.update(file=dest.name, adopted_from=os.path.relpath(source, directory))
+        dests.append(dest)
+    _record_in_manifest(directory, adopted)
+    return dests
 
 
 # ----------------------------------------------------------------------------------------------

@@ -297,6 +297,53 @@ def test_shipping_a_finished_run_retires_its_partial_state(tmp_path):
     assert not (tmp_path / "ckpt" / "partial" / "e3t_tiny_s7").exists()
 
 
+def test_adopting_copies_an_experiments_agent_and_its_entry_and_keeps_the_others(tmp_path):
+    import json
+
+    from agents.checkpoint import file_sha256
+    from agents.e3t import adopt_agents, ship_run
+
+    train(_tiny_config(total_steps=80), out=tmp_path / "old", progress=False)
+    train(_tiny_config(total_steps=80, seed=8), out=tmp_path / "new", progress=False)
+    ship_run(tmp_path / "old", name="e3t_tiny_s7", directory=tmp_path / "ckpt")
+    ship_run(tmp_path / "old", name="e3t_other_s0", directory=tmp_path / "ckpt")
+    ship_run(tmp_path / "new", name="e3t_tiny_s7", directory=tmp_path / "exp")
+    (dest,) = adopt_agents(tmp_path / "exp", ["e3t_tiny_s7"], directory=tmp_path / "ckpt")
+    assert dest == tmp_path / "ckpt" / "e3t_tiny_s7.safetensors"
+    assert file_sha256(dest) == file_sha256(tmp_path / "exp" / "e3t_tiny_s7.safetensors")
+    assert file_sha256(dest) != file_sha256(tmp_path / "ckpt" / "e3t_other_s0.safetensors")
+    models = {m["name"]: m for m in json.loads((tmp_path / "ckpt" / "manifest.json").read_text())["models"]}
+    assert set(models) == {"e3t_tiny_s7", "e3t_other_s0"}
+    assert models["e3t_tiny_s7"]["sha256"] == file_sha256(dest) and models["e3t_tiny_s7"]["seed"] == 8
+    assert models["e3t_tiny_s7"]["file"] == "e3t_tiny_s7.safetensors" and models["e3t_tiny_s7"]["adopted_from"] == "../exp"
+    assert (tmp_path / "ckpt" / "metrics" / "e3t_tiny_s7.csv").read_bytes() == \
+        (tmp_path / "exp" / "metrics" / "e3t_tiny_s7.csv").read_bytes()
+
+
+def test_adopting_refuses_a_bad_name_or_file_before_copying_anything(tmp_path):
+    from agents.checkpoint import file_sha256
+    from agents.e3t import adopt_agents, ship_run
+
+    train(_tiny_config(total_steps=80), out=tmp_path / "run", progress=False)
+    train(_tiny_config(), out=tmp_path / "half", progress=False, max_updates=1)
+    for name in ("e3t_a_s0", "e3t_b_s0"):
+        ship_run(tmp_path / "run", name=name, directory=tmp_path / "exp")
+    ship_run(tmp_path / "half", name="e3t_half_s0", directory=tmp_path / "exp", partial=tmp_path / "exp" / "partial")
+    with pytest.raises(ValueError, match="has no agent 'e3t_c_s0'; it lists: e3t_a_s0, e3t_b_s0"):
+        adopt_agents(tmp_path / "exp", ["e3t_a_s0", "e3t_c_s0"], directory=tmp_path / "ckpt")
+    with pytest.raises(ValueError, match="e3t_half_s0 .* is not finished"):
+        adopt_agents(tmp_path / "exp", ["e3t_half_s0"], directory=tmp_path / "ckpt")
+    with open(tmp_path / "exp" / "e3t_b_s0.safetensors", "ab") as f:
+        f.write(b"x")
+    with pytest.raises(ValueError, match="e3t_b_s0.safetensors does not match the sha256"):
+        adopt_agents(tmp_path / "exp", ["e3t_a_s0", "e3t_b_s0"], directory=tmp_path / "ckpt")
+    with pytest.raises(FileNotFoundError, match="has no manifest.json"):
+        adopt_agents(tmp_path / "run", ["e3t_a_s0"], directory=tmp_path / "ckpt")
+    assert not (tmp_path / "ckpt").exists()
+    adopt_agents(tmp_path / "exp", ["e3t_a_s0"], directory=tmp_path / "ckpt")
+    assert file_sha256(tmp_path / "ckpt" / "e3t_a_s0.safetensors") == file_sha256(tmp_path / "run" / "final.safetensors")
+
+
 def test_a_stopped_retrain_ships_its_state_but_the_manifest_keeps_the_agent_in_use(tmp_path):
     import json
 
