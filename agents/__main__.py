@@ -229,9 +229,13 @@ def _run_ship(args: argparse.Namespace) -> int:
 COMMANDS[("ship",)] = Command(help="copy a run's checkpoint to agents/checkpoints/ with a manifest entry "
                                    "(unfinished runs: resumable state to partial/)",
                               configure=_configure_ship, run=_run_ship)
+
+
 def _configure_adopt(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", type=Path, help="folder an experiment sweep shipped to, e.g. agents/experiments/fc_tau1")
-    parser.add_argument("names", nargs="+", help="agents listed in its manifest.json, e.g. e3t_forced_coordination_eps0_s0")
+    parser.add_argument("source", type=Path,
+                        help="folder an experiment sweep shipped to, e.g. agents/experiments/fc_tau1")
+    parser.add_argument("names", nargs="+",
+                        help="agents listed in its manifest.json, e.g. e3t_forced_coordination_eps0_s0")
 
 
 def _run_adopt(args: argparse.Namespace) -> int:

@@ -315,7 +315,8 @@ def test_adopting_copies_an_experiments_agent_and_its_entry_and_keeps_the_others
     models = {m["name"]: m for m in json.loads((tmp_path / "ckpt" / "manifest.json").read_text())["models"]}
     assert set(models) == {"e3t_tiny_s7", "e3t_other_s0"}
     assert models["e3t_tiny_s7"]["sha256"] == file_sha256(dest) and models["e3t_tiny_s7"]["seed"] == 8
-    assert models["e3t_tiny_s7"]["file"] == "e3t_tiny_s7.safetensors" and models["e3t_tiny_s7"]["adopted_from"] == "../exp"
+    assert models["e3t_tiny_s7"]["file"] == "e3t_tiny_s7.safetensors"
+    assert models["e3t_tiny_s7"]["adopted_from"] == "../exp"
     assert (tmp_path / "ckpt" / "metrics" / "e3t_tiny_s7.csv").read_bytes() == \
         (tmp_path / "exp" / "metrics" / "e3t_tiny_s7.csv").read_bytes()
 
@@ -341,7 +342,8 @@ def test_adopting_refuses_a_bad_name_or_file_before_copying_anything(tmp_path):
         adopt_agents(tmp_path / "run", ["e3t_a_s0"], directory=tmp_path / "ckpt")
     assert not (tmp_path / "ckpt").exists()
     adopt_agents(tmp_path / "exp", ["e3t_a_s0"], directory=tmp_path / "ckpt")
-    assert file_sha256(tmp_path / "ckpt" / "e3t_a_s0.safetensors") == file_sha256(tmp_path / "run" / "final.safetensors")
+    adopted = tmp_path / "ckpt" / "e3t_a_s0.safetensors"
+    assert file_sha256(adopted) == file_sha256(tmp_path / "run" / "final.safetensors")
 
 
 def test_a_stopped_retrain_ships_its_state_but_the_manifest_keeps_the_agent_in_use(tmp_path):
