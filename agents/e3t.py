@@ -699,12 +699,7 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR, partial: Pa
     partial = directory / "partial" if partial is None else Path(partial)
     final = run / FINAL_FILE
     if final.is_file():
-        dest = directory / f"{name}.safetensors"
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(final, dest)
-        if (run / "metrics.csv").is_file():  # the training curves `python -m agents figures` draws
-            (directory / METRICS_DIR).mkdir(exist_ok=True)
-            shutil.copyfile(run / "metrics.csv", directory / METRICS_DIR / f"{name}.csv")
+        dest = _copy_agent(final, run / "metrics.csv", directory=directory, name=name)
         shutil.rmtree(partial / name, ignore_errors=True)  # superseded by the finished run
     else:  # everything the run needs to resume (MEP's stage 1 has no checkpoint yet, but pool snapshots)
         dest_dir = partial / name
@@ -751,7 +746,6 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
     name is checked (listed in the manifest, finished, file present, sha256 as recorded) before
     anything is copied, so a bad name leaves ``directory`` as it was."""
     import os
-    import shutil
 
     from agents.checkpoint import file_sha256
 
@@ -780,17 +774,25 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
     dests = []
     for entry in adopted:
         name = entry["name"]
-        dest = directory / f"{name}.safetensors"
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(source / entry["file"], dest)
-        curves = source / METRICS_DIR / f"{name}.csv"
-        if curves.is_file():
-            (directory / METRICS_DIR).mkdir(exist_ok=True)
-            shutil.copyfile(curves, directory / METRICS_DIR / f"{name}.csv")
+        dest = _copy_agent(source / entry["file"], source / METRICS_DIR / f"{name}.csv", directory=directory, name=name)
         entry.update(file=dest.name, adopted_from=os.path.relpath(source, directory))
         dests.append(dest)
     _record_in_manifest(directory, adopted)
     return dests
+
+
+def _copy_agent(checkpoint: Path, curves: Path, *, directory: Path, name: str) -> Path:
+    """Copy a checkpoint to ``directory/<name>.safetensors`` and, where it exists, its metrics CSV
+    (the training curves `python -m agents figures` draws) to ``directory/metrics/<name>.csv``."""
+    import shutil
+
+    dest = directory / f"{name}.safetensors"
+    directory.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(checkpoint, dest)
+    if curves.is_file():
+        (directory / METRICS_DIR).mkdir(exist_ok=True)
+        shutil.copyfile(curves, directory / METRICS_DIR / f"{name}.csv")
+    return dest
 
 
 # ----------------------------------------------------------------------------------------------
