@@ -461,13 +461,13 @@ def test_forked_workers_play_the_same_games_in_the_same_order_as_one_process(tmp
     agents = resolve(["agents/checkpoints/e3t_cramped_room_eps0.5_s0.safetensors", "random"], layouts=["cramped_room"])
     partners = resolve(["h_proxy", "stay"], layouts=["cramped_room"])
     tasks = plan(agents, partners, layouts=["cramped_room"], seats=(0, 1), seeds=(0,))
-    serial = evaluate(tasks, episodes=3, horizon=40)
+    serial = evaluate(tasks, episodes=3, horizon=100)
     cache = EvalCache(tmp_path / "cache")
-    forked = evaluate(tasks, episodes=3, horizon=40, workers=3, cache=cache)
+    forked = evaluate(tasks, episodes=3, horizon=100, workers=3, cache=cache)
     pd.testing.assert_frame_equal(serial.games, forked.games)
     pd.testing.assert_frame_equal(serial.handovers, forked.handovers)
-    assert serial.games["sparse_return"].sum() > 0  # the E3T agent and H_proxy cook in 40 steps
-    evaluate(tasks, episodes=3, horizon=40, workers=3, cache=cache)  # the workers' batches were stored
+    assert serial.games["sparse_return"].sum() > 0  # the E3T agent and H_proxy cook in 100 steps
+    evaluate(tasks, episodes=3, horizon=100, workers=3, cache=cache)  # the workers' batches were stored
     assert (cache.misses, cache.hits) == (len(tasks), len(tasks))
     with pytest.raises(ValueError, match="workers"):
         evaluate(tasks, episodes=3, workers=0)
