@@ -94,7 +94,7 @@ class BaselineConfig:
     threads: int = 1
     """torch CPU threads (1, as E3T's: two threads on the shared 2-core machine ran several times slower)."""
     precision: str = _E3T_DEFAULTS.precision
-    """What the conv trunks compute in: 'float32' or 'bfloat16' (as E3T's ``precision``)."""
+    """What the conv trunks compute in: 'float32', 'bfloat16' or 'auto' (as E3T's ``precision``)."""
     checkpoint_minutes: float = 5.0
     """Minutes between resume checkpoints (one is always written at the end of each stage)."""
 

@@ -163,8 +163,9 @@ class TrainConfig:
     threads: int = 1
     """torch CPU threads (1: on a shared 2-core machine 2 threads ran 5-10x slower, see bench train)."""
     precision: str = "float32"
-    """What the conv trunks compute in: 'float32' or 'bfloat16' (``agents.networks.set_precision``: only the
-    convolutions; about 1.7-1.9x faster PPO updates on CPUs with AMX). A machine setting, like threads."""
+    """What the conv trunks compute in: 'float32', 'bfloat16' or 'auto' (bfloat16 where the CPU has it natively;
+    ``agents.networks.set_precision``: only the convolutions; about 1.7-1.9x faster PPO updates on CPUs with
+    AMX, several times slower on CPUs that emulate it). A machine setting, like threads."""
     checkpoint_minutes: float = 5.0
     """Minutes between checkpoints (one is always written at the end)."""
 

@@ -20,6 +20,7 @@ can embed each observation once and gather the k-step windows from a rollout.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
@@ -30,8 +31,8 @@ from torch.nn import functional as F
 from agents.overcooked.engine import NUM_ACTIONS
 
 LEAKY_SLOPE = 0.01
-PRECISIONS = ("float32", "bfloat16")
-"""What the conv trunks may compute in (``set_precision``)."""
+PRECISIONS = ("float32", "bfloat16", "auto")
+"""What the conv trunks may compute in (``set_precision``); 'auto' is bfloat16 where the CPU runs it natively."""
 
 
 @dataclass(frozen=True)
@@ -90,19 +91,47 @@ def check_precision(precision: str) -> None:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
 
 
-def set_precision(modules: Iterable[nn.Module], precision: str) -> None:
-    """Make the conv trunks inside ``modules`` compute in ``precision`` (one of PRECISIONS).
+def native_bfloat16() -> bool:
+    """Whether oneDNN runs bfloat16 convolutions natively on this CPU (AMX or AVX512-BF16).
+
+    Elsewhere it emulates them, and they are slower than float32, not faster: on a 2-core AVX2 AMD EPYC
+    (Zen 3) E3T trained at 53 env steps/s in bfloat16 against 382 in float32 (``bench train``).
+    """
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch build without oneDNN
+        return False
+
+
+def resolve_precision(precision: str) -> str:
+    """The precision ``precision`` means on this machine: 'auto' is 'bfloat16' if ``native_bfloat16()``,
+    else 'float32'; the others mean themselves."""
+    check_precision(precision)
+    if precision == "auto":
+        return "bfloat16" if native_bfloat16() else "float32"
+    return precision
+
+
+def set_precision(modules: Iterable[nn.Module], precision: str) -> str:
+    """Make the conv trunks inside ``modules`` compute in ``precision`` (one of PRECISIONS); returns
+    what they compute in ('auto' resolved by ``resolve_precision``).
 
     'bfloat16' runs only the convolutions, forward and backward, in bfloat16 (autocast); the weights,
     the fully connected layers, the logits, losses and Adam stay float32, so PPO's probability ratios
     keep full precision. Why: the convolutions are most of an update, and on CPUs with AMX or
     AVX512-BF16 they run about twice as fast (``python -m agents bench train --precision bfloat16``).
+    Asked for by name on a CPU that only emulates it, it warns: 'auto' is the setting that is fast on both.
     """
-    check_precision(precision)
+    resolved = resolve_precision(precision)
+    if precision == "bfloat16" and not native_bfloat16():
+        warnings.warn("this CPU has no native bfloat16 (AMX or AVX512-BF16): bfloat16 convolutions are "
+                      "emulated and several times slower than float32; use precision 'auto' or 'float32'",
+                      stacklevel=2)
     for module in modules:
         for sub in module.modules():
             if isinstance(sub, ConvTrunk):
-                sub.in_bfloat16 = precision == "bfloat16"
+                sub.in_bfloat16 = resolved == "bfloat16"
+    return resolved
 
 
 def _mlp(in_dim: int, hidden: int, layers: int) -> nn.Sequential:

@@ -28,7 +28,7 @@ A config (TOML)::
     seeds = [0, 1, 2]
     steps = 5e6                  # per trained policy
     threads = 1                  # torch threads per run (= CPUs a Ray task asks for)
-    precision = "float32"        # or "bfloat16": conv trunks in bfloat16 (a machine setting, see train --help)
+    precision = "float32"        # or "bfloat16", or "auto": bfloat16 where the CPU has it natively (see train --help)
 
     [[methods]]
     name = "e3t"                 # a `python -m agents train NAME` command

@@ -1,7 +1,10 @@
+import warnings
+
 import pytest
 import torch
 from torch import nn
 
+from agents import networks
 from agents.networks import NetworkConfig, PartnerPredictor, PolicyNet, history_valid, set_precision, window_pairs
 
 CONFIG = NetworkConfig(in_channels=26, height=4, width=5)
@@ -89,6 +92,27 @@ def test_a_bfloat16_trunk_computes_its_convolutions_in_bfloat16_and_returns_floa
     assert torch.equal(net(obs, dist)[0], exact)
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bfloat16_only_where_the_cpu_has_it_natively(monkeypatch, native):
+    monkeypatch.setattr(networks, "native_bfloat16", lambda: native)
+    net = PolicyNet(CONFIG)
+    assert set_precision([net], "auto") == ("bfloat16" if native else "float32")
+    assert net.trunk.in_bfloat16 is native
+
+
+def test_asking_for_bfloat16_on_a_cpu_that_emulates_it_warns_and_still_does_it(monkeypatch):
+    net = PolicyNet(CONFIG)
+    monkeypatch.setattr(networks, "native_bfloat16", lambda: False)
+    with pytest.warns(UserWarning, match="no native bfloat16.*'auto'"):
+        assert set_precision([net], "bfloat16") == "bfloat16"
+    assert net.trunk.in_bfloat16
+    monkeypatch.setattr(networks, "native_bfloat16", lambda: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        set_precision([net], "bfloat16")
+        set_precision([net], "float32")
+
+
 def test_an_unknown_precision_lists_the_known_ones():
-    with pytest.raises(ValueError, match="float32, bfloat16"):
+    with pytest.raises(ValueError, match="float32, bfloat16, auto"):
         set_precision([PolicyNet(CONFIG)], "float16")
