@@ -236,18 +236,25 @@ def _configure_adopt(parser: argparse.ArgumentParser) -> None:
                         help="folder an experiment sweep shipped to, e.g. agents/experiments/fc_tau1")
     parser.add_argument("names", nargs="+",
                         help="agents listed in its manifest.json, e.g. e3t_forced_coordination_eps0_s0")
+    parser.add_argument("--into", type=Path, default=None, metavar="DIR",
+                        help="the folder to adopt them into (default: agents/checkpoints, what the study loads)")
+    parser.add_argument("--keep-replaced", type=Path, default=None, metavar="DIR",
+                        help="first copy the agents these replace (file, curves, manifest entry) to DIR, "
+                             "e.g. agents/experiments/fc_constant_entropy")
 
 
 def _run_adopt(args: argparse.Namespace) -> int:
-    from agents.e3t import adopt_agents
+    from agents.e3t import SHIPPED_DIR, adopt_agents
 
     try:
-        dests = adopt_agents(args.source, args.names)
+        dests = adopt_agents(args.source, args.names, directory=args.into or SHIPPED_DIR,
+                             keep_replaced=args.keep_replaced)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for dest in dests:
-        print(f"adopted {dest}")
+        kept = args.keep_replaced / dest.name if args.keep_replaced is not None else None
+        print(f"adopted {dest}" + (f" (the agent it replaced is kept in {kept})" if kept and kept.is_file() else ""))
     return 0
 
 

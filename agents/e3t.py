@@ -738,14 +738,17 @@ def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]]) -> N
         tmp.replace(manifest)
 
 
-def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPED_DIR) -> list[Path]:
+def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPED_DIR,
+                 keep_replaced: Path | None = None) -> list[Path]:
     """Copy finished agents that an experiment sweep shipped to ``source`` (its checkpoints, curves
-    and manifest entries) into ``directory``, replacing the agents of those names there.
+    and manifest entries) into ``directory``, replacing the agents of those names there; with
+    ``keep_replaced``, the agents replaced are first copied there the same way (file, curves, entry),
+    so that the results they gave stay reproducible.
 
     Why: an experiment's run folders stay on the machine that trained them, but what it shipped is
     committed, so adopting its agents into the study must work from the shipped folder alone. Every
-    name is checked (listed in the manifest, finished, file present, sha256 as recorded) before
-    anything is copied, so a bad name leaves ``directory`` as it was."""
+    name is checked (listed in the manifest, finished, file present, sha256 as recorded; not yet in
+    ``keep_replaced``) before anything is copied, so a bad name leaves both folders as they were."""
     import os
 
     from agents.checkpoint import file_sha256
@@ -759,6 +762,8 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         raise ValueError(f"name the agents to adopt; {manifest} lists: {', '.join(sorted(entries))}")
     if source.resolve() == directory.resolve():
         raise ValueError(f"{source} is the destination itself")
+    if keep_replaced is not None and Path(keep_replaced).resolve() in (source.resolve(), directory.resolve()):
+        raise ValueError(f"keep the replaced agents in a folder other than {source} and {directory}")
     adopted = []
     for name in names:
         if name not in entries:
@@ -772,6 +777,13 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         if file_sha256(file) != entry["sha256"]:
             raise ValueError(f"{file} does not match the sha256 {manifest} records for {name}")
         adopted.append(entry)
+    replaced = _agents_replaced(directory, names, keep_replaced) if keep_replaced is not None else []
+    if replaced:
+        assert keep_replaced is not None
+        for entry in replaced:
+            _copy_agent(directory / entry["file"], directory / METRICS_DIR / f"{entry['name']}.csv",
+                        directory=Path(keep_replaced), name=entry["name"])
+        _record_in_manifest(Path(keep_replaced), replaced)
     dests = []
     for entry in adopted:
         name = entry["name"]
@@ -780,6 +792,25 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         dests.append(dest)
     _record_in_manifest(directory, adopted)
     return dests
+
+
+def _agents_replaced(directory: Path, names: Sequence[str], keep: Path) -> list[dict[str, Any]]:
+    """The manifest entries of ``directory`` that adopting ``names`` replaces, checked to be keepable:
+    each file present and ``keep`` not yet holding an agent of that name (an earlier archive stays)."""
+    manifest = directory / MANIFEST_NAME
+    current = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
+    kept = keep / MANIFEST_NAME
+    already = {e["name"] for e in json.loads(kept.read_text())["models"]} if kept.is_file() else set()
+    replaced = []
+    for name in names:
+        if name not in current:
+            continue
+        if name in already or (keep / f"{name}.safetensors").exists():
+            raise ValueError(f"{keep} already keeps an agent {name!r}; choose another folder for the replaced ones")
+        if not (directory / current[name]["file"]).is_file():
+            raise FileNotFoundError(f"{directory / current[name]['file']} (listed for {name} in {manifest}) is missing")
+        replaced.append(dict(current[name]))
+    return replaced
 
 
 def _copy_agent(checkpoint: Path, curves: Path, *, directory: Path, name: str) -> Path:

@@ -346,6 +346,43 @@ def test_adopting_refuses_a_bad_name_or_file_before_copying_anything(tmp_path):
     assert file_sha256(adopted) == file_sha256(tmp_path / "run" / "final.safetensors")
 
 
+def test_adopting_with_keep_replaced_first_keeps_the_agents_it_replaces_and_never_overwrites_them(tmp_path, capsys):
+    from agents.__main__ import main
+    from agents.checkpoint import file_sha256
+    from agents.e3t import adopt_agents, ship_run
+
+    train(_tiny_config(total_steps=80), out=tmp_path / "old", progress=False)
+    train(_tiny_config(total_steps=80, seed=8), out=tmp_path / "new", progress=False)
+    for name in ("e3t_tiny_s7", "e3t_other_s0"):
+        ship_run(tmp_path / "old", name=name, directory=tmp_path / "ckpt")
+    ship_run(tmp_path / "new", name="e3t_tiny_s7", directory=tmp_path / "exp")
+    ship_run(tmp_path / "new", name="e3t_fresh_s0", directory=tmp_path / "exp")  # replaces nothing
+    old_sha = file_sha256(tmp_path / "ckpt" / "e3t_tiny_s7.safetensors")
+    (old_entry,) = [m for m in json.loads((tmp_path / "ckpt" / "manifest.json").read_text())["models"]
+                    if m["name"] == "e3t_tiny_s7"]
+    old_curves = (tmp_path / "ckpt" / "metrics" / "e3t_tiny_s7.csv").read_bytes()
+
+    keep = tmp_path / "keep"
+    assert main(["adopt", str(tmp_path / "exp"), "e3t_tiny_s7", "e3t_fresh_s0", "--into", str(tmp_path / "ckpt"),
+                 "--keep-replaced", str(keep)]) == 0
+    assert f"(the agent it replaced is kept in {keep / 'e3t_tiny_s7.safetensors'})" in capsys.readouterr().out
+    assert file_sha256(keep / "e3t_tiny_s7.safetensors") == old_sha
+    assert (keep / "metrics" / "e3t_tiny_s7.csv").read_bytes() == old_curves
+    assert json.loads((keep / "manifest.json").read_text())["models"] == [old_entry]  # only what was replaced
+    assert file_sha256(tmp_path / "ckpt" / "e3t_tiny_s7.safetensors") == \
+        file_sha256(tmp_path / "exp" / "e3t_tiny_s7.safetensors") != old_sha
+
+    # A second adoption into the same archive would overwrite what it keeps: refused before any copy.
+    ship_run(tmp_path / "old", name="e3t_tiny_s7", directory=tmp_path / "exp2")
+    adopted_sha = file_sha256(tmp_path / "ckpt" / "e3t_tiny_s7.safetensors")
+    with pytest.raises(ValueError, match="already keeps an agent 'e3t_tiny_s7'"):
+        adopt_agents(tmp_path / "exp2", ["e3t_tiny_s7"], directory=tmp_path / "ckpt", keep_replaced=keep)
+    assert file_sha256(tmp_path / "ckpt" / "e3t_tiny_s7.safetensors") == adopted_sha
+    assert file_sha256(keep / "e3t_tiny_s7.safetensors") == old_sha
+    with pytest.raises(ValueError, match="a folder other than"):
+        adopt_agents(tmp_path / "exp2", ["e3t_tiny_s7"], directory=tmp_path / "ckpt", keep_replaced=tmp_path / "ckpt")
+
+
 def test_a_stopped_retrain_ships_its_state_but_the_manifest_keeps_the_agent_in_use(tmp_path):
     import json
 
