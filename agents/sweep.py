@@ -52,6 +52,7 @@ import argparse
 import dataclasses
 import fcntl
 import fnmatch
+import json
 import shutil
 import sys
 import tomllib
@@ -394,8 +395,8 @@ def select(runs: list[Run], patterns: Sequence[str]) -> list[Run]:
 
 def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True, only: Sequence[str] = (),
               ship_to: Path | None = None, retrain: Sequence[str] = ()) -> dict[str, Any]:
-    """Run what is not finished, ship what ran (when ``ship_to`` is given), then evaluate the finished
-    runs; returns a summary."""
+    """Run what is not finished, ship what ran and what finished without being shipped (when ``ship_to``
+    is given; ``finished_but_not_shipped``), then evaluate the finished runs; returns a summary."""
     runs = select(expand(config), only)
     set_aside_for_retrain(runs, retrain)
     seed_from_shipped(runs, config, retrain)
@@ -410,6 +411,10 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
             shipped.append(run.name)
 
     codes = executor(todo, config, ship) if todo else []
+    if ship_to is not None:
+        for run in finished_but_not_shipped(runs, ship_to):
+            if run.name not in shipped:
+                ship(run)
     codes = [STOPPED if code == 0 and r.status() != "finished" else code for r, code in zip(todo, codes, strict=True)]
     failed = [r.name for r, code in zip(todo, codes, strict=True) if code not in (0, STOPPED, BUSY, NOT_STARTED)]
     stopped = [r.name for r, code in zip(todo, codes, strict=True) if code == STOPPED]
@@ -433,6 +438,19 @@ def run_sweep(config: SweepConfig, *, executor: Executor, evaluate: bool = True,
     return summary
 
 
+def finished_but_not_shipped(runs: Sequence[Run], directory: Path) -> list[Run]:
+    """Runs finished in their folders for which ``directory``'s manifest lists no finished agent: runs
+    trained to the end outside a shipping sweep, or whose sweep was killed before it shipped them.
+
+    A finished agent listed there is never replaced this way, since it may since have been adopted
+    from an experiment (``python -m agents adopt``); ``--retrain`` is how a shipped agent is replaced.
+    """
+    manifest = directory / "manifest.json"
+    entries = json.loads(manifest.read_text())["models"] if manifest.is_file() else []
+    finished_there = {e["name"] for e in entries if e.get("finished", True)}
+    return [r for r in runs if r.status() == "finished" and r.name not in finished_there]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", type=Path, help="sweep config (TOML); see agents/sweep.py")
     parser.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
@@ -442,7 +460,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ship", action="store_true",
                         help="ship what ran to the config's shipped folder, agents/checkpoints/ by default (finished "
                              "checkpoints; a stopped run's resumable state under partial/, which the next "
-                             "session's sweep resumes)")
+                             "session's sweep resumes), and runs finished in their folders that it does not "
+                             "list as finished")
     parser.add_argument("--only", action="append", default=[], metavar="PATTERN",
                         help="run only the runs whose name matches (shell-style, repeatable), e.g. 'e3t_*'")
     parser.add_argument("--retrain", action="append", default=[], metavar="PATTERN",

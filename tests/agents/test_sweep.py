@@ -257,6 +257,33 @@ def test_a_serial_sweep_ships_each_finished_run_before_starting_the_next(tmp_pat
     assert summary["shipped"] == shipped == ["sp_cramped_room_s0", "sp_cramped_room_s1"]
 
 
+def test_a_run_finished_outside_a_shipping_sweep_is_shipped_but_a_finished_shipped_agent_is_not_replaced(
+        tmp_path, monkeypatch):
+    """s0 finished in its folder while the manifest lists only its stopped state (trained on by hand, or its
+    sweep killed before it shipped); s1's shipped agent is finished, perhaps adopted since, and stays."""
+    import json
+
+    import agents.sweep as sweep
+
+    config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1])
+    for run in expand(config):
+        _finish_run(run.argv)
+    (tmp_path / "ckpt").mkdir()
+    (tmp_path / "ckpt" / "manifest.json").write_text(json.dumps({"models": [
+        {"name": "sp_cramped_room_s0", "finished": False}, {"name": "sp_cramped_room_s1", "finished": True}]}))
+
+    def no_training(argv):
+        raise AssertionError(f"nothing is left to train, yet it ran {argv}")
+
+    shipped: list[str] = []
+    monkeypatch.setattr(sweep, "_run_in_process", no_training)
+    monkeypatch.setattr("agents.e3t.ship_run", lambda folder, *, name, directory, partial: shipped.append(name))
+    summary = run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=tmp_path / "ckpt")
+    assert summary["shipped"] == shipped == ["sp_cramped_room_s0"]
+    run_sweep(config, executor=sweep.execute_serially, evaluate=False, ship_to=None)  # no --ship: ships nothing
+    assert shipped == ["sp_cramped_room_s0"]
+
+
 def test_the_ray_executor_runs_each_run_as_a_task_and_reports_each_as_it_ends(tmp_path):
     pytest.importorskip("ray")
     from agents.sweep import execute_with_ray
