@@ -762,7 +762,8 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         raise ValueError(f"name the agents to adopt; {manifest} lists: {', '.join(sorted(entries))}")
     if source.resolve() == directory.resolve():
         raise ValueError(f"{source} is the destination itself")
-    if keep_replaced is not None and Path(keep_replaced).resolve() in (source.resolve(), directory.resolve()):
+    keep = Path(keep_replaced) if keep_replaced is not None else None
+    if keep is not None and keep.resolve() in (source.resolve(), directory.resolve()):
         raise ValueError(f"keep the replaced agents in a folder other than {source} and {directory}")
     adopted = []
     for name in names:
@@ -777,13 +778,11 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         if file_sha256(file) != entry["sha256"]:
             raise ValueError(f"{file} does not match the sha256 {manifest} records for {name}")
         adopted.append(entry)
-    replaced = _agents_replaced(directory, names, keep_replaced) if keep_replaced is not None else []
-    if replaced:
-        assert keep_replaced is not None
+    if keep is not None and (replaced := _agents_replaced(directory, names, keep)):
         for entry in replaced:
             _copy_agent(directory / entry["file"], directory / METRICS_DIR / f"{entry['name']}.csv",
-                        directory=Path(keep_replaced), name=entry["name"])
-        _record_in_manifest(Path(keep_replaced), replaced)
+                        directory=keep, name=entry["name"])
+        _record_in_manifest(keep, replaced)
     dests = []
     for entry in adopted:
         name = entry["name"]
