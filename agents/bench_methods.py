@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.baselines import BaselineConfig, RunResult
+from agents.networks import PRECISIONS
 
 METHODS = ("sp", "e3t", "mep", "fcp", "pbt")
 
@@ -159,8 +160,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ego-budget", type=float, default=None,
                         help="env steps for MEP's ego in the projection (default: --budget; the shipped plan: 1e7)")
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated: {', '.join(METHODS)}")
-    parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16"),
-                        help="what the conv trunks compute in (all methods)")
+    parser.add_argument("--precision", default="float32", choices=PRECISIONS,
+                        help="what the conv trunks compute in (all methods; auto: bfloat16 where the CPU has it)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rates and projections to this file")
 
 
