@@ -168,6 +168,16 @@ def load_policy(path: str | Path, *, layout: str | None = None) -> Policy:
         raise CheckpointError(path, f"weights do not match the header's network ({exc})") from exc
 
 
+MANIFEST_NAME = "manifest.json"
+"""The file that lists the agents shipped to a folder (name, file, steps, finished, sha256, ...)."""
+
+
+def manifest_entries(directory: Path) -> dict[str, dict[str, Any]]:
+    """The manifest entries of the agents shipped to ``directory``, by name (none if it has no manifest)."""
+    manifest = Path(directory) / MANIFEST_NAME
+    return {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
+
+
 def file_sha256(path: str | Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:

@@ -48,7 +48,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agents.checkpoint import CheckpointHeader, save_checkpoint
+from agents.checkpoint import MANIFEST_NAME, CheckpointHeader, manifest_entries, save_checkpoint
 from agents.networks import (
     NetworkConfig,
     PartnerPredictor,
@@ -680,7 +680,6 @@ def plot_runs(runs: Sequence[Path], *, out: Path) -> None:
 # Shipping a finished run's checkpoint (small, committed) with a manifest entry.
 
 SHIPPED_DIR = Path(__file__).with_name("checkpoints")
-MANIFEST_NAME = "manifest.json"
 METRICS_DIR = "metrics"
 
 
@@ -731,7 +730,7 @@ def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]]) -> N
     directory.mkdir(parents=True, exist_ok=True)  # stopped state may lie outside it
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)
-        entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
+        entries = manifest_entries(directory)
         entries.update((e["name"], e) for e in new_entries)
         tmp = manifest.with_name(manifest.name + ".tmp")
         tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
@@ -757,7 +756,7 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
     manifest = source / MANIFEST_NAME
     if not manifest.is_file():
         raise FileNotFoundError(f"{source} has no {MANIFEST_NAME}: give the folder an experiment sweep shipped to")
-    entries = {e["name"]: e for e in json.loads(manifest.read_text())["models"]}
+    entries = manifest_entries(source)
     if not names:
         raise ValueError(f"name the agents to adopt; {manifest} lists: {', '.join(sorted(entries))}")
     if source.resolve() == directory.resolve():
@@ -797,9 +796,7 @@ def _agents_replaced(directory: Path, names: Sequence[str], keep: Path) -> list[
     """The manifest entries of ``directory`` that adopting ``names`` replaces, checked to be keepable:
     each file present and ``keep`` not yet holding an agent of that name (an earlier archive stays)."""
     manifest = directory / MANIFEST_NAME
-    current = {e["name"]: e for e in json.loads(manifest.read_text())["models"]} if manifest.is_file() else {}
-    kept = keep / MANIFEST_NAME
-    already = {e["name"] for e in json.loads(kept.read_text())["models"]} if kept.is_file() else set()
+    current, already = manifest_entries(directory), manifest_entries(keep)
     replaced = []
     for name in names:
         if name not in current:

@@ -52,7 +52,6 @@ import argparse
 import dataclasses
 import fcntl
 import fnmatch
-import json
 import shutil
 import sys
 import tomllib
@@ -61,7 +60,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.checkpoint import CheckpointError, read_header
+from agents.checkpoint import CheckpointError, manifest_entries, read_header
 from agents.networks import check_precision
 from agents.overcooked.layouts import PAPER_LAYOUTS, available_layouts
 
@@ -445,9 +444,7 @@ def finished_but_not_shipped(runs: Sequence[Run], directory: Path) -> list[Run]:
     A finished agent listed there is never replaced this way, since it may since have been adopted
     from an experiment (``python -m agents adopt``); ``--retrain`` is how a shipped agent is replaced.
     """
-    manifest = directory / "manifest.json"
-    entries = json.loads(manifest.read_text())["models"] if manifest.is_file() else []
-    finished_there = {e["name"] for e in entries if e.get("finished", True)}
+    finished_there = {name for name, e in manifest_entries(directory).items() if e.get("finished", True)}
     return [r for r in runs if r.status() == "finished" and r.name not in finished_there]
 
 
