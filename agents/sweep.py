@@ -486,8 +486,9 @@ def run(args: argparse.Namespace) -> int:
         if status == "finished" and matches(r, args.retrain):  # its folder is set aside when the sweep runs
             status = "retrain"
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
-    for r in runs:
-        if not matches(r, args.retrain) and (differs := differences_from_plan(r, config)):
+    for r in runs:  # a retrain already under way (its state in partial/) needs no hint
+        if (not matches(r, args.retrain) and shipped_state(r, config, args.retrain) != "resuming"
+                and (differs := differences_from_plan(r, config))):
             print(f"behind    {r.name}: shipped with {'; '.join(differs)}. It counts as finished: "
                   f"--retrain '{r.name}' (or, for more steps, --resume its run folder)")
     if args.dry_run:
