@@ -17,12 +17,15 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/e3t-study serve
 
-# The browser tests run in a process of their own: Playwright's sync API leaves an event loop
-# in the main thread, which the server tests' asyncio.run() would then refuse.
+# Most tests run on every core (pytest-xdist, up to 4 workers). The timing tests then run alone, so
+# that a parallel worker's training does not move their tick lateness. The browser tests run in a
+# process of their own: Playwright's sync API leaves an event loop in the main thread, which the
+# server tests' asyncio.run() would then refuse.
 test: $(STAMP)
 	$(BIN)/ruff check agents server study tests
 	$(BIN)/mypy agents server study
-	$(BIN)/pytest -m "not browser"
+	$(BIN)/pytest -m "not browser and not timing" -n auto --maxprocesses 4
+	$(BIN)/pytest -m timing
 	$(BIN)/pytest -m browser
 
 bench: $(STAMP)

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import httpx
+import pytest
 import uvicorn
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
@@ -73,6 +74,7 @@ def _server_with_small_socket_buffers(settings: Settings) -> Iterator[str]:
         listener.close()
 
 
+@pytest.mark.timing
 def test_a_client_that_stops_reading_stalls_no_game_and_its_outbox_stays_bounded(sqlite_url):
     settings = settings_for(sqlite_url, tick_ms=5.0, round_steps=STEPS, outbox_size=16)
     with _server_with_small_socket_buffers(settings) as base:

@@ -62,6 +62,7 @@ def _check_all_steps(url: str, game_id: int, *, status: str, steps: int) -> Reco
     return recorded
 
 
+@pytest.mark.timing
 def test_a_locked_sqlite_file_delays_writes_but_games_tick_on_and_lose_nothing(tmp_path):
     path = tmp_path / "study.db"
     url = f"sqlite:///{path}"
@@ -111,6 +112,7 @@ def test_a_full_buffer_ends_the_round_as_storage_error_and_keeps_its_steps(tmp_p
 
 
 @pytest.mark.postgres
+@pytest.mark.timing
 def test_postgres_refusing_connections_for_seconds_loses_no_step(postgres_url):
     name = postgres_url.rsplit("/", 1)[1]
     admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import httpx
+import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
@@ -53,6 +54,7 @@ async def _play_until_killed(ws_url: str, process: subprocess.Popen[bytes], *, k
     return last
 
 
+@pytest.mark.timing
 def test_a_sigkilled_server_keeps_every_flushed_step_and_marks_the_round_interrupted_on_restart(tmp_path):
     database_url = f"sqlite:///{tmp_path / 'study.db'}"
     port = free_port()

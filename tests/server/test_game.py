@@ -6,6 +6,8 @@ import asyncio
 import time
 from pathlib import Path
 
+import pytest
+
 from agents.overcooked.engine import State
 from agents.overcooked.layouts import Layout
 from agents.policy import Policy, PolicyInfo, PolicySession
@@ -186,6 +188,7 @@ class SlowPolicy(Policy):
         return _Slow()
 
 
+@pytest.mark.timing
 def test_a_slow_agent_delays_only_its_own_game_not_the_others(sqlite_url):
     harness = Harness(sqlite_url)
     harness.registry.add(SlowPolicy())

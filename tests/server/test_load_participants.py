@@ -29,6 +29,7 @@ def test_the_verdict_asks_20_participants_for_p99_under_5_ms_and_more_only_for_n
     assert verdict(report(100, 1.0, missed=1)).startswith("NOT")
 
 
+@pytest.mark.timing
 def test_twenty_participants_through_the_flow_keep_the_clock_and_lose_no_step(capsys):
     # Short rounds (so the test is quick) at the study's 150 ms tick, checkpoint agents on every
     # game; about 20 s. The timing goal (p99 < 5 ms, no missed tick) is the command's verdict,
