@@ -480,14 +480,14 @@ def run(args: argparse.Namespace) -> int:
         for name, how in seed_from_shipped(runs, config, args.retrain).items():
             source = config.shipped / f"{name}.safetensors" if how == "finished" else config.partial / name
             print(f"{how} {name}: from {source}")
+    states = {r.name: shipped_state(r, config, args.retrain) for r in runs}
     for r in runs:
-        status = {"finished": "shipped", "resuming": "stopped"}.get(shipped_state(r, config, args.retrain) or "",
-                                                                     r.status())
+        status = {"finished": "shipped", "resuming": "stopped"}.get(states[r.name] or "", r.status())
         if status == "finished" and matches(r, args.retrain):  # its folder is set aside when the sweep runs
             status = "retrain"
         print(f"{status:<9} {r.name:<48} {' '.join(r.command())}")
     for r in runs:  # a retrain already under way (its state in partial/) needs no hint
-        if (not matches(r, args.retrain) and shipped_state(r, config, args.retrain) != "resuming"
+        if (not matches(r, args.retrain) and states[r.name] != "resuming"
                 and (differs := differences_from_plan(r, config))):
             print(f"behind    {r.name}: shipped with {'; '.join(differs)}. It counts as finished: "
                   f"--retrain '{r.name}' (or, for more steps, --resume its run folder)")
