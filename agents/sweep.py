@@ -38,6 +38,7 @@ A config (TOML)::
     [[methods]]
     name = "mep"
     seeds = [0]                  # overrides the sweep's seeds for this method (optional)
+    seeds_by_layout = { counter_circuit = [0, 1] }                  # and on these layouts (optional)
     args = ["--ego-steps", "1e7"]                                   # passed to every run (optional)
     args_by_layout = { forced_coordination = ["--no-pool-initial-weights"] }   # and on these layouts
 
@@ -80,6 +81,7 @@ class MethodSpec:
     extra_args: tuple[str, ...] = ()  # passed through to the training command
     args_by_layout: dict[str, tuple[str, ...]] = field(default_factory=dict)  # passed on these layouts, after args
     seeds: tuple[int, ...] | None = None  # overrides the sweep's seeds for this method
+    seeds_by_layout: dict[str, tuple[int, ...]] = field(default_factory=dict)  # and on these layouts
 
 
 @dataclass(frozen=True)
@@ -168,7 +170,7 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
             raise SweepConfigError(f"{origin}: methods[{k}] has no name")
         eps = spec.get("eps", [None])
         eps = eps if isinstance(eps, list) else [eps]
-        for key in ("eps_by_layout", "args_by_layout"):
+        for key in ("eps_by_layout", "args_by_layout", "seeds_by_layout"):
             for layout in spec.get(key, {}):
                 if layout not in known:
                     raise SweepConfigError(f"{origin}: methods[{k}].{key}: unknown layout {layout!r}")
@@ -177,7 +179,9 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
                                   extra_args=tuple(str(a) for a in spec.get("args", [])),
                                   args_by_layout={layout: tuple(str(a) for a in args)
                                                   for layout, args in spec.get("args_by_layout", {}).items()},
-                                  seeds=check_seeds(spec["seeds"], f"methods[{k}].seeds") if "seeds" in spec else None))
+                                  seeds=check_seeds(spec["seeds"], f"methods[{k}].seeds") if "seeds" in spec else None,
+                                  seeds_by_layout={layout: check_seeds(value, f"methods[{k}].seeds_by_layout.{layout}")
+                                                   for layout, value in spec.get("seeds_by_layout", {}).items()}))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
     precision = str(data.get("precision", "float32"))
@@ -199,7 +203,7 @@ def expand(config: SweepConfig) -> list[Run]:
         for layout in config.layouts:
             for eps in method.eps:
                 eps = method.eps_by_layout.get(layout, eps)
-                for seed in method.seeds or config.seeds:
+                for seed in method.seeds_by_layout.get(layout) or method.seeds or config.seeds:
                     argv = ["train", method.name, "--layout", layout, "--seed", str(seed),
                             "--steps", str(config.steps), "--threads", str(config.threads)]
                     if config.precision != "float32":

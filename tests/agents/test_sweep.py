@@ -53,6 +53,13 @@ def test_a_method_may_have_its_own_seeds(tmp_path):
                                                 "sp_cramped_room_s2"]
 
 
+def test_a_method_may_have_more_seeds_on_some_layouts(tmp_path):
+    config = _config(tmp_path, layouts=["cramped_room", "forced_coordination"],
+                     methods=[{"name": "mep", "seeds": [0], "seeds_by_layout": {"forced_coordination": [0, 1]}}])
+    assert [r.name for r in expand(config)] == ["mep_cramped_room_s0", "mep_forced_coordination_s0",
+                                                "mep_forced_coordination_s1"]
+
+
 def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
     config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1, 2])
     finished, stopped, new = expand(config)
@@ -93,6 +100,9 @@ def test_a_failed_run_is_reported_by_name(tmp_path):
         ({"colour": "red"}, "unknown keys"),
         ({"precision": "fp16"}, "precision must be one of float32, bfloat16"),
         ({"methods": [{"name": "sp", "seeds": [0.5]}]}, r"methods\[0\].seeds must be a non-empty list"),
+        ({"methods": [{"name": "sp", "seeds_by_layout": {"cramped_room": []}}]},
+         r"methods\[0\].seeds_by_layout.cramped_room must be a non-empty list"),
+        ({"methods": [{"name": "sp", "seeds_by_layout": {"nowhere": [1]}}]}, "seeds_by_layout: unknown layout"),
     ],
 )
 def test_a_bad_sweep_config_says_which_key_is_wrong(tmp_path, changes, message):
