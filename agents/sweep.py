@@ -509,6 +509,9 @@ def run(args: argparse.Namespace) -> int:
           f"{summary['stopped'] or ''}" + (f", {len(summary['busy'])} busy in another sweep {summary['busy']}"
                                            if summary["busy"] else "")
           + (f", {len(summary['not_started'])} not started after the stop" if summary["not_started"] else ""))
-    if summary.get("shipped"):
-        print(f"shipped to {config.shipped}: {', '.join(summary['shipped'])}")
+    shipped = summary.get("shipped", [])
+    if done := [name for name in shipped if name in summary["finished"]]:
+        print(f"shipped to {config.shipped}: {', '.join(done)}")
+    if parked := [name for name in shipped if name not in summary["finished"]]:  # ship_run keeps their state
+        print(f"not finished, resumable state kept in {config.partial}: {', '.join(parked)}")
     return 1 if summary["failed"] or summary.get("evaluation_exit", 0) else 0

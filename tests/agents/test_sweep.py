@@ -447,3 +447,29 @@ def test_a_stopped_run_ships_its_state_to_the_configs_partial_folder_and_resumes
     main(["sweep", str(path), "--no-ray", "--no-evaluate"])
     (argv_and_state,) = resumed
     assert "--resume" in argv_and_state and argv_and_state[-1] == "state"
+
+
+def test_a_stopped_runs_ship_line_names_the_partial_folder_not_the_shipped_one(tmp_path, monkeypatch, capsys):
+    """The server loads what is in SHIPPED; a stopped run's state went to PARTIAL, and the log says so."""
+    import json
+
+    import agents.sweep as sweep
+    from agents.__main__ import main
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\n'
+                    f'partial = "{tmp_path / "state"}"\n'
+                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+
+    def stop_train(argv):  # resume state, no final checkpoint
+        folder = Path(argv[argv.index("--out") + 1])
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / RESUME_FILE).write_bytes(b"state")
+        (folder / "config.json").write_text(json.dumps({"algorithm": "sp", "layout": "cramped_room", "seed": 0}))
+        return 0
+
+    monkeypatch.setattr(sweep, "_run_in_process", stop_train)
+    main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"])
+    out = capsys.readouterr().out
+    assert f"resumable state kept in {tmp_path / 'state'}: sp_cramped_room_s0" in out
+    assert "shipped to" not in out
