@@ -408,6 +408,26 @@ def test_ship_copies_into_the_configs_shipped_folder(tmp_path, monkeypatch):
     assert directories == [tmp_path / "experiments"]
 
 
+def _sweep_with_its_own_partial_folder(tmp_path: Path) -> Path:
+    """A one-run self-play sweep whose ``partial`` key points away from SHIPPED/partial, to STATE."""
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\n'
+                    f'partial = "{tmp_path / "state"}"\n'
+                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+    return path
+
+
+def _stop_train(argv):
+    """Stands in for a training run a signal stopped: resume state and config, no final checkpoint."""
+    import json
+
+    folder = Path(argv[argv.index("--out") + 1])
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / RESUME_FILE).write_bytes(b"state")
+    (folder / "config.json").write_text(json.dumps({"algorithm": "sp", "layout": "cramped_room", "seed": 0}))
+    return 0
+
+
 def test_a_stopped_run_ships_its_state_to_the_configs_partial_folder_and_resumes_from_there(tmp_path, monkeypatch):
     """A config whose ``partial`` key points away from SHIPPED/partial keeps stopped state where the next
     sweep looks for it."""
@@ -416,19 +436,9 @@ def test_a_stopped_run_ships_its_state_to_the_configs_partial_folder_and_resumes
     import agents.sweep as sweep
     from agents.__main__ import main
 
-    path = tmp_path / "sweep.toml"
-    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\n'
-                    f'partial = "{tmp_path / "state"}"\n'
-                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+    path = _sweep_with_its_own_partial_folder(tmp_path)
 
-    def stop_train(argv):  # a run a signal stopped: resume state, no final checkpoint
-        folder = Path(argv[argv.index("--out") + 1])
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / RESUME_FILE).write_bytes(b"state")
-        (folder / "config.json").write_text(json.dumps({"algorithm": "sp", "layout": "cramped_room", "seed": 0}))
-        return 0
-
-    monkeypatch.setattr(sweep, "_run_in_process", stop_train)
+    monkeypatch.setattr(sweep, "_run_in_process", _stop_train)
     main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"])
     assert (tmp_path / "state" / "sp_cramped_room_s0" / RESUME_FILE).read_bytes() == b"state"
     assert not (tmp_path / "shipped" / "partial").exists()
@@ -451,24 +461,12 @@ def test_a_stopped_run_ships_its_state_to_the_configs_partial_folder_and_resumes
 
 def test_a_stopped_runs_ship_line_names_the_partial_folder_not_the_shipped_one(tmp_path, monkeypatch, capsys):
     """The server loads what is in SHIPPED; a stopped run's state went to PARTIAL, and the log says so."""
-    import json
-
     import agents.sweep as sweep
     from agents.__main__ import main
 
-    path = tmp_path / "sweep.toml"
-    path.write_text(f'out = "{tmp_path / "sweep"}"\nshipped = "{tmp_path / "shipped"}"\n'
-                    f'partial = "{tmp_path / "state"}"\n'
-                    'layouts = ["cramped_room"]\nseeds = [0]\nsteps = 1e5\n[[methods]]\nname = "sp"\n')
+    path = _sweep_with_its_own_partial_folder(tmp_path)
 
-    def stop_train(argv):  # resume state, no final checkpoint
-        folder = Path(argv[argv.index("--out") + 1])
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / RESUME_FILE).write_bytes(b"state")
-        (folder / "config.json").write_text(json.dumps({"algorithm": "sp", "layout": "cramped_room", "seed": 0}))
-        return 0
-
-    monkeypatch.setattr(sweep, "_run_in_process", stop_train)
+    monkeypatch.setattr(sweep, "_run_in_process", _stop_train)
     main(["sweep", str(path), "--no-ray", "--no-evaluate", "--ship"])
     out = capsys.readouterr().out
     assert f"resumable state kept in {tmp_path / 'state'}: sp_cramped_room_s0" in out
