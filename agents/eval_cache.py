@@ -16,6 +16,11 @@ reused stale:
 Contestants with neither a file nor a scripted kind (test doubles built in code) are never cached.
 Labels (names, methods, training hours) are not part of an entry: they are filled in from the task, so
 a renamed checkpoint keeps its entry. Entries are written atomically; a corrupt one is replayed.
+
+Packing: the cache lives under ``runs/`` and a fresh clone starts without it, so the first redraw
+replays every game (over an hour on a 2-core machine). ``pack`` writes the entries one call used into
+two gzipped CSVs with a ``cache_key`` column, small enough to commit beside the figures; ``unpack`` puts
+them back. A hit touches its entry, so "used since" is the entry file's modification time.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ AGENTS_DIR = Path(__file__).resolve().parent
 # The code a game's outcome depends on; editing any of it invalidates every entry.
 CODE_FILES = ("overcooked/**/*.py", "play.py", "policy.py", "checkpoint.py", "networks.py", "evaluate.py",
               "e3t_policy.py", "bc.py", "eval_cache.py")
+PACK_KEY = "cache_key"  # the column that says which entry a packed row belongs to
 CACHE_ENV = "E3T_EVAL_CACHE"  # where the commands' cache lives when --cache is not given (tests point it away)
 
 
@@ -103,6 +109,7 @@ class EvalCache:
             self.misses += 1
             return None
         self.hits += 1
+        os.utime(self.root / f"{key}.games.csv")  # marks it used, for pack(since=...)
         return entry
 
     def _read(self, key: str) -> CachedGames | None:
@@ -121,3 +128,44 @@ class EvalCache:
             tmp = final.with_suffix(".tmp")
             frame.to_csv(tmp, index=False)
             tmp.replace(final)
+
+    def pack(self, folder: Path, *, since: float) -> int:
+        """Write the entries used (read or stored) at or after ``since`` (a ``time.time()``) into
+        ``folder/games.csv.gz`` and ``folder/handovers.csv.gz``; returns how many entries."""
+        keys = sorted(path.name.removesuffix(".games.csv") for path in self.root.glob("*.games.csv")
+                      if path.stat().st_mtime >= since)
+        entries = [(key, entry) for key in keys if (entry := self._read(key)) is not None]
+        folder.mkdir(parents=True, exist_ok=True)
+        for suffix in ("handovers", "games"):
+            frames = [getattr(entry, suffix).assign(**{PACK_KEY: key}) for key, entry in entries]
+            packed = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=[PACK_KEY])
+            final = folder / f"{suffix}.csv.gz"
+            tmp = folder / f"{suffix}.tmp.csv.gz"
+            packed[[PACK_KEY, *packed.columns.drop(PACK_KEY)]].to_csv(tmp, index=False)
+            tmp.replace(final)
+        return len(entries)
+
+    def unpack(self, folder: Path) -> int:
+        """Store the entries packed in ``folder`` that the cache lacks; returns how many. They are dated
+        to the epoch, so a later ``pack`` keeps only those that were used again."""
+        games_path, handovers_path = folder / "games.csv.gz", folder / "handovers.csv.gz"
+        if not (games_path.is_file() and handovers_path.is_file()):
+            return 0
+        try:
+            games, handovers = pd.read_csv(games_path), pd.read_csv(handovers_path)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, EOFError) as exc:
+            raise ValueError(f"{folder}: the packed evaluation cache cannot be read ({exc}); delete it "
+                             "to replay the games") from exc
+        if PACK_KEY not in games.columns or PACK_KEY not in handovers.columns:
+            raise ValueError(f"{folder}: the packed evaluation cache has no {PACK_KEY} column")
+        handovers_by_key = dict(tuple(handovers.groupby(PACK_KEY)))
+        stored = 0
+        for key, rows in games.groupby(PACK_KEY):
+            if (self.root / f"{key}.games.csv").is_file():
+                continue
+            empty = handovers.iloc[:0]
+            self.store(str(key), rows.drop(columns=PACK_KEY),
+                       handovers_by_key.get(key, empty).drop(columns=PACK_KEY))
+            os.utime(self.root / f"{key}.games.csv", (0, 0))
+            stored += 1
+        return stored

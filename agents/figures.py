@@ -18,6 +18,10 @@ training curves        curves/<layout>.png                        agents/checkpo
 Figure 4(b), Figure 9  study/figure4b_reward.png, ..._questionnaire  ``--study-export`` (``e3t-study export``)
 =====================  =========================================  ============================================
 
+The games played are packed into ``eval_cache/`` under ``--out`` (``agents.eval_cache``), and the next
+call unpacks them first, so a fresh clone of the committed figures replays only the games of agents
+that changed, not all of them (over an hour on a 2-core machine).
+
 ``index.md`` lists what was drawn, and what was skipped and why (a layout without a shipped MEP,
 no study export given, ...), so a missing figure is never silent. The ablation figures (E3T(+R),
 E3T(+P)) need their own training runs (``train e3t --no-use-predictor`` / ``--eps 0``) and are not
@@ -35,12 +39,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.e3t import MANIFEST_NAME, METRICS_DIR, SHIPPED_DIR, plot_runs
+from agents.eval_cache import EvalCache, default_cache
 from agents.evaluate import available_cpus
 from agents.overcooked.layouts import PAPER_LAYOUTS
 
 TRAINED_METHODS = ("e3t", "mep", "sp", "fcp", "pbt")
 STUDY_METHODS = ("e3t", "mep")  # the study compares these two; each layout should have both
 BENCH_JSON = Path("docs/results/bench_methods.json")
+PACKED_CACHE = "eval_cache"  # under --out: the evaluation games behind the figures, for the next call
 PAPER_TABLE2 = {"sp": (0.5, 65.8), "pbt": (2.7, 66.8), "fcp": (7.6, 71.7), "mep": (17.9, 89.7), "e3t": (1.9, 114.1)}
 
 
@@ -128,14 +134,17 @@ def draw_curves(models: Sequence[ShippedModel], *, metrics_dir: Path, out: Path,
 def run(args: argparse.Namespace) -> int:
     from agents.__main__ import main as agents_main
 
-    start = time.perf_counter()
+    start, started_at = time.perf_counter(), time.time()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     index = Index()
+    cache = None if args.no_cache else EvalCache(args.cache or default_cache())
+    if cache is not None and (unpacked := cache.unpack(out / PACKED_CACHE)):
+        print(f"unpacked {unpacked} evaluation batches from {out / PACKED_CACHE} into {cache.root}")
     models = shipped_models(args.checkpoints)
     layouts = [layout for layout in PAPER_LAYOUTS if any(m.layout == layout for m in models)]
     common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress", "--workers", str(args.workers),
-              *(["--no-cache"] if args.no_cache else ["--cache", str(args.cache)] if args.cache else [])]
+              *(["--no-cache"] if cache is None else ["--cache", str(cache.root)])]
 
     if not args.skip_matrix:
         matrix_args = ["matrix", "--out", str(out / "matrix")] + (["--seeds", str(args.matrix_seeds)]
@@ -178,6 +187,9 @@ def run(args: argparse.Namespace) -> int:
             index.skipped.append(("Table 2, Figure 4(a) (complete)",
                                   "not yet trained and shipped: " + ", ".join(missing)))
         draw_curves(models, metrics_dir=args.checkpoints / METRICS_DIR, out=out, index=index)
+        if cache is not None:
+            packed = cache.pack(out / PACKED_CACHE, since=started_at)
+            print(f"packed the {packed} evaluation batches behind these figures into {out / PACKED_CACHE}")
     else:
         index.skipped.append(("Table 2, Figures 3(b), 4(a), 6, curves",
                               f"no finished trained agent in {args.checkpoints / MANIFEST_NAME}"))

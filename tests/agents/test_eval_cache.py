@@ -102,3 +102,37 @@ def test_the_evaluate_command_says_what_it_read_from_the_cache(tmp_path, capsys)
     out = capsys.readouterr().out
     assert "2 of 2 evaluation batches read from" in out and "games/s" not in out
     assert _cli([*argv, "--no-cache"]) == 0 and "games/s" in capsys.readouterr().out
+
+
+def test_packed_entries_unpack_into_an_empty_cache_and_are_read_back_without_playing(tmp_path, monkeypatch) -> None:
+    agents, partners = _contestants(tmp_path)
+    first = EvalCache(tmp_path / "cache")
+    played = _evaluate(agents, partners, first)
+    assert first.pack(tmp_path / "packed", since=0) == 4
+    fresh = EvalCache(tmp_path / "fresh")
+    assert fresh.unpack(tmp_path / "packed") == 4
+    assert fresh.unpack(tmp_path / "packed") == 0  # nothing the cache already holds is written twice
+    _no_play(monkeypatch)
+    read = _evaluate(agents, partners, EvalCache(tmp_path / "fresh"))
+    pd.testing.assert_frame_equal(read, played, check_dtype=False)
+
+
+def test_pack_keeps_only_the_entries_used_since_and_unpacked_ones_only_once_read(tmp_path) -> None:
+    agents, partners = _contestants(tmp_path)
+    _evaluate(agents, partners, EvalCache(tmp_path / "cache"))
+    EvalCache(tmp_path / "cache").pack(tmp_path / "packed", since=0)
+    fresh = EvalCache(tmp_path / "fresh")
+    fresh.unpack(tmp_path / "packed")
+    assert fresh.pack(tmp_path / "unused", since=1) == 0  # unpacked, never read
+    _evaluate(agents, partners[:1], fresh)  # reads 2 of the 4 (one partner, two seats)
+    assert fresh.pack(tmp_path / "used", since=1) == 2
+    packed = pd.read_csv(tmp_path / "used" / "games.csv.gz")
+    assert set(packed["partner"]) == {partners[0].name} and packed["cache_key"].nunique() == 2
+
+
+def test_a_corrupt_pack_names_its_folder(tmp_path) -> None:
+    (tmp_path / "packed").mkdir()
+    for name in ("games.csv.gz", "handovers.csv.gz"):
+        (tmp_path / "packed" / name).write_bytes(b"not gzip")
+    with pytest.raises(ValueError, match="packed.*cannot be read"):
+        EvalCache(tmp_path / "cache").unpack(tmp_path / "packed")

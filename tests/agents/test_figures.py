@@ -78,3 +78,19 @@ def test_training_cost_names_meps_own_ego_budget_only_when_the_bench_had_one():
     assert "for MEP's ego" not in training_cost_markdown(bench)
     bench["settings"]["ego_budget"] = 1e7
     assert "5e+06 env steps per trained policy (1e+07 for MEP's ego)" in training_cost_markdown(bench)
+
+
+def test_a_second_call_on_a_fresh_machine_replays_no_game_of_an_unchanged_agent(tmp_path, monkeypatch):
+    import agents.evaluate as harness
+
+    shipped, out = _shipped(tmp_path), tmp_path / "figures"
+    argv = ["figures", "--checkpoints", str(shipped), "--out", str(out), "--episodes", "1", "--skip-matrix",
+            "--workers", "1"]
+    assert main([*argv, "--cache", str(tmp_path / "first_machine")]) == 0
+    assert (out / "eval_cache" / "games.csv.gz").is_file()
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a game of an unchanged agent was played again")
+    monkeypatch.setattr(harness, "play_games", refuse)
+    assert main([*argv, "--cache", str(tmp_path / "fresh_machine")]) == 0
+    assert "e3t" in (out / "table2.md").read_text()
