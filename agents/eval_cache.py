@@ -141,7 +141,8 @@ class EvalCache:
             packed = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=[PACK_KEY])
             final = folder / f"{suffix}.csv.gz"
             tmp = folder / f"{suffix}.tmp.csv.gz"
-            packed[[PACK_KEY, *packed.columns.drop(PACK_KEY)]].to_csv(tmp, index=False)
+            packed[[PACK_KEY, *packed.columns.drop(PACK_KEY)]].to_csv(
+                tmp, index=False, compression={"method": "gzip", "mtime": 0})  # same games, same bytes
             tmp.replace(final)
         return len(entries)
 
@@ -159,11 +160,10 @@ class EvalCache:
         if PACK_KEY not in games.columns or PACK_KEY not in handovers.columns:
             raise ValueError(f"{folder}: the packed evaluation cache has no {PACK_KEY} column")
         handovers_by_key = dict(tuple(handovers.groupby(PACK_KEY)))
-        stored = 0
+        stored, empty = 0, handovers.iloc[:0]
         for key, rows in games.groupby(PACK_KEY):
             if (self.root / f"{key}.games.csv").is_file():
                 continue
-            empty = handovers.iloc[:0]
             self.store(str(key), rows.drop(columns=PACK_KEY),
                        handovers_by_key.get(key, empty).drop(columns=PACK_KEY))
             os.utime(self.root / f"{key}.games.csv", (0, 0))

@@ -139,8 +139,12 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     index = Index()
     cache = None if args.no_cache else EvalCache(args.cache or default_cache())
-    if cache is not None and (unpacked := cache.unpack(out / PACKED_CACHE)):
-        print(f"unpacked {unpacked} evaluation batches from {out / PACKED_CACHE} into {cache.root}")
+    if cache is not None:
+        try:
+            if unpacked := cache.unpack(out / PACKED_CACHE):
+                print(f"unpacked {unpacked} evaluation batches from {out / PACKED_CACHE} into {cache.root}")
+        except ValueError as exc:  # the figures can still be drawn: their games are replayed
+            print(f"warning: {exc}; replaying its games")
     models = shipped_models(args.checkpoints)
     layouts = [layout for layout in PAPER_LAYOUTS if any(m.layout == layout for m in models)]
     common = ["--episodes", str(args.episodes), "--seats", "both", "--no-progress", "--workers", str(args.workers),

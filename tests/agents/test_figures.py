@@ -94,3 +94,13 @@ def test_a_second_call_on_a_fresh_machine_replays_no_game_of_an_unchanged_agent(
     monkeypatch.setattr(harness, "play_games", refuse)
     assert main([*argv, "--cache", str(tmp_path / "fresh_machine")]) == 0
     assert "e3t" in (out / "table2.md").read_text()
+
+
+def test_a_corrupt_packed_cache_is_replayed_with_a_warning_not_a_failure(tmp_path, capsys):
+    out = tmp_path / "figures"
+    (out / "eval_cache").mkdir(parents=True)
+    for name in ("games.csv.gz", "handovers.csv.gz"):
+        (out / "eval_cache" / name).write_bytes(b"not gzip")
+    assert main(["figures", "--checkpoints", str(tmp_path / "none"), "--out", str(out), "--skip-matrix"]) == 0
+    printed = capsys.readouterr().out
+    assert "warning:" in printed and "eval_cache: the packed evaluation cache cannot be read" in printed
