@@ -11,7 +11,12 @@ reused stale:
 - the layout's grid and recipe tables;
 - episodes and horizon;
 - the source of the code that plays them: the engine and encodings, the policies and their loader, the
-  play loop and the harness (``CODE_FILES``).
+  play loop and the harness (``CODE_FILES``);
+- ``KEY_FORMAT``, the version of how an entry is keyed and stored.
+
+This module is not in ``CODE_FILES``: it decides where games are kept, not how they are played, so
+editing it keeps the entries (and the committed pack). Bump ``KEY_FORMAT`` when a change here would make
+old entries wrong.
 
 Contestants with neither a file nor a scripted kind (test doubles built in code) are never cached.
 Labels (names, methods, training hours) are not part of an entry: they are filled in from the task, so
@@ -41,7 +46,8 @@ from agents.policy import ScriptedPolicy
 AGENTS_DIR = Path(__file__).resolve().parent
 # The code a game's outcome depends on; editing any of it invalidates every entry.
 CODE_FILES = ("overcooked/**/*.py", "play.py", "policy.py", "checkpoint.py", "networks.py", "evaluate.py",
-              "e3t_policy.py", "bc.py", "eval_cache.py")
+              "e3t_policy.py", "bc.py")
+KEY_FORMAT = 2  # 1: the digest also hashed this module
 PACK_KEY = "cache_key"  # the column that says which entry a packed row belongs to
 CACHE_ENV = "E3T_EVAL_CACHE"  # where the commands' cache lives when --cache is not given (tests point it away)
 
@@ -81,6 +87,15 @@ def layout_identity(layout: Layout) -> str:
                        "soup_time": layout.soup_time.tolist()})
 
 
+def _write_csv_atomically(frame: pd.DataFrame, final: Path) -> None:
+    """Write to a temporary file and rename it, so that a killed call leaves the old file or the new one.
+    A ``.gz`` name is gzipped with a zero header time: the same games give the same bytes."""
+    tmp = final.with_name(final.name + ".tmp")
+    compression = {"method": "gzip", "mtime": 0} if final.suffix == ".gz" else None
+    frame.to_csv(tmp, index=False, compression=compression)
+    tmp.replace(final)
+
+
 @dataclass(frozen=True)
 class CachedGames:
     games: pd.DataFrame  # the task's GAME_COLUMNS rows, labels as stored
@@ -98,7 +113,8 @@ class EvalCache:
     def key(self, *, agent: str, partner: str, layout: Layout, seat: int, seed: int, episodes: int,
             horizon: int) -> str:
         text = json.dumps({"agent": agent, "partner": partner, "layout": layout_identity(layout), "seat": seat,
-                           "seed": seed, "episodes": episodes, "horizon": horizon, "code": code_digest()})
+                           "seed": seed, "episodes": episodes, "horizon": horizon, "code": code_digest(),
+                           "format": KEY_FORMAT})
         return hashlib.sha256(text.encode()).hexdigest()[:32]
 
     def load(self, key: str, *, games_columns: list[str], handovers_columns: list[str]) -> CachedGames | None:
@@ -124,10 +140,7 @@ class EvalCache:
     def store(self, key: str, games: pd.DataFrame, handovers: pd.DataFrame) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
         for suffix, frame in (("handovers", handovers), ("games", games)):  # games last: it marks the entry whole
-            final = self.root / f"{key}.{suffix}.csv"
-            tmp = final.with_suffix(".tmp")
-            frame.to_csv(tmp, index=False)
-            tmp.replace(final)
+            _write_csv_atomically(frame, self.root / f"{key}.{suffix}.csv")
 
     def pack(self, folder: Path, *, since: float) -> int:
         """Write the entries used (read or stored) at or after ``since`` (a ``time.time()``) into
@@ -139,11 +152,7 @@ class EvalCache:
         for suffix in ("handovers", "games"):
             frames = [getattr(entry, suffix).assign(**{PACK_KEY: key}) for key, entry in entries]
             packed = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=[PACK_KEY])
-            final = folder / f"{suffix}.csv.gz"
-            tmp = folder / f"{suffix}.tmp.csv.gz"
-            packed[[PACK_KEY, *packed.columns.drop(PACK_KEY)]].to_csv(
-                tmp, index=False, compression={"method": "gzip", "mtime": 0})  # same games, same bytes
-            tmp.replace(final)
+            _write_csv_atomically(packed[[PACK_KEY, *packed.columns.drop(PACK_KEY)]], folder / f"{suffix}.csv.gz")
         return len(entries)
 
     def unpack(self, folder: Path) -> int:

@@ -136,3 +136,22 @@ def test_a_corrupt_pack_names_its_folder(tmp_path) -> None:
         (tmp_path / "packed" / name).write_bytes(b"not gzip")
     with pytest.raises(ValueError, match="packed.*cannot be read"):
         EvalCache(tmp_path / "cache").unpack(tmp_path / "packed")
+
+
+def test_the_key_hashes_the_game_code_and_the_key_format_but_not_the_storage_code(monkeypatch) -> None:
+    import agents.eval_cache as eval_cache
+    from agents.overcooked.layouts import load_layout
+
+    def key() -> str:
+        return EvalCache(Path("unused")).key(agent="file:a", partner="scripted:stay",
+                                             layout=load_layout("cramped_room"), seat=0, seed=0, episodes=2, horizon=30)
+
+    hashed = {path.name for pattern in eval_cache.CODE_FILES for path in eval_cache.AGENTS_DIR.glob(pattern)}
+    assert {"engine.py", "play.py", "evaluate.py"} <= hashed and "eval_cache.py" not in hashed
+    before = key()
+    monkeypatch.setattr(eval_cache, "KEY_FORMAT", eval_cache.KEY_FORMAT + 1)
+    assert key() != before
+    monkeypatch.undo()
+    assert key() == before
+    monkeypatch.setattr(eval_cache, "code_digest", lambda: "other game code")
+    assert key() != before
