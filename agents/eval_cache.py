@@ -56,13 +56,17 @@ def default_cache() -> Path:
     return Path(os.environ.get(CACHE_ENV, "runs/eval_cache"))
 
 
+def code_paths() -> list[Path]:
+    """The files ``CODE_FILES`` names, in the order the digest reads them."""
+    return [path for pattern in CODE_FILES for path in sorted(AGENTS_DIR.glob(pattern))]
+
+
 @cache
 def code_digest() -> str:
     digest = hashlib.sha256()
-    for pattern in CODE_FILES:
-        for path in sorted(AGENTS_DIR.glob(pattern)):
-            digest.update(str(path.relative_to(AGENTS_DIR)).encode())
-            digest.update(path.read_bytes())
+    for path in code_paths():
+        digest.update(str(path.relative_to(AGENTS_DIR)).encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()
 
 

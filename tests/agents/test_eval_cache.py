@@ -146,7 +146,7 @@ def test_the_key_hashes_the_game_code_and_the_key_format_but_not_the_storage_cod
         return EvalCache(Path("unused")).key(agent="file:a", partner="scripted:stay",
                                              layout=load_layout("cramped_room"), seat=0, seed=0, episodes=2, horizon=30)
 
-    hashed = {path.name for pattern in eval_cache.CODE_FILES for path in eval_cache.AGENTS_DIR.glob(pattern)}
+    hashed = {path.name for path in eval_cache.code_paths()}
     assert {"engine.py", "play.py", "evaluate.py"} <= hashed and "eval_cache.py" not in hashed
     before = key()
     monkeypatch.setattr(eval_cache, "KEY_FORMAT", eval_cache.KEY_FORMAT + 1)
