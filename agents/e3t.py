@@ -48,6 +48,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from agents.atomic_file import atomic_write
 from agents.checkpoint import MANIFEST_NAME, CheckpointHeader, manifest_entries, save_checkpoint
 from agents.networks import (
     NetworkConfig,
@@ -623,12 +624,10 @@ def append_csv(path: Path, row: dict[str, float]) -> None:
         with path.open(newline="") as f:
             rows = list(csv.DictReader(f))
         fields = header + [k for k in row if k not in header]
-        tmp = path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
+        with atomic_write(path) as tmp, tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=fields, restval="")
             w.writeheader()
             w.writerows(rows)
-        os.replace(tmp, path)
         header = fields
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=header or list(row), restval="")
@@ -732,9 +731,8 @@ def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]]) -> N
         fcntl.flock(lock, fcntl.LOCK_EX)
         entries = manifest_entries(directory)
         entries.update((e["name"], e) for e in new_entries)
-        tmp = manifest.with_name(manifest.name + ".tmp")
-        tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
-        tmp.replace(manifest)
+        with atomic_write(manifest) as tmp:
+            tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
 
 
 def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPED_DIR,

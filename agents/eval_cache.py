@@ -30,6 +30,7 @@ them back. A hit touches its entry, so "used since" is the entry file's modifica
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import os
@@ -39,6 +40,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from agents.atomic_file import atomic_write
 from agents.checkpoint import file_sha256
 from agents.overcooked.layouts import Layout
 from agents.policy import ScriptedPolicy
@@ -94,10 +96,11 @@ def layout_identity(layout: Layout) -> str:
 def _write_csv_atomically(frame: pd.DataFrame, final: Path) -> None:
     """Write to a temporary file and rename it, so that a killed call leaves the old file or the new one.
     A ``.gz`` name is gzipped with a zero header time: the same games give the same bytes."""
-    tmp = final.with_name(final.name + ".tmp")
-    compression = {"method": "gzip", "mtime": 0} if final.suffix == ".gz" else None
-    frame.to_csv(tmp, index=False, compression=compression)
-    tmp.replace(final)
+    with atomic_write(final) as tmp:
+        if final.suffix == ".gz":  # gzip.compress stores no file name (a temporary one would vary)
+            tmp.write_bytes(gzip.compress(frame.to_csv(index=False).encode(), mtime=0))
+        else:
+            frame.to_csv(tmp, index=False)
 
 
 @dataclass(frozen=True)

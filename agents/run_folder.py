@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 
 import torch
 
+from agents.atomic_file import atomic_write
 from agents.networks import check_precision
 
 RESUME_FILE = "resume.pt"
@@ -62,7 +63,7 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
         if out.exists() and any(out.iterdir()):
             raise RunFolderError(f"{out} already exists; pass --resume to continue it or choose another --out")
         out.mkdir(parents=True, exist_ok=True)
-        (out / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=2))
+        _save_config(out, config)
         return config, None
     if not (out / RESUME_FILE).is_file():
         raise RunFolderError(f"{out} has no {RESUME_FILE} to resume from")
@@ -73,12 +74,17 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
     if differs:
         warnings.warn(f"resuming {out} with its saved config; ignoring the new values of {differs}", stacklevel=3)
     config = dataclasses.replace(saved_config, **{k: getattr(config, k) for k in changeable})
-    (out / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=2))
+    _save_config(out, config)
     return config, torch.load(out / RESUME_FILE, weights_only=True)
+
+
+def _save_config(out: Path, config: Any) -> None:
+    """Write ``config.json`` atomically: a resume rewrites it, and a half-written one would strand ``resume.pt``."""
+    with atomic_write(out / CONFIG_FILE) as tmp:
+        tmp.write_text(json.dumps(dataclasses.asdict(config), indent=2))
 
 
 def save_resume(out: Path, payload: dict[str, Any]) -> None:
     """Write ``resume.pt`` atomically: a kill mid-write leaves the previous one intact."""
-    tmp = out / (RESUME_FILE + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(out / RESUME_FILE)
+    with atomic_write(out / RESUME_FILE) as tmp:
+        torch.save(payload, tmp)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -115,6 +116,19 @@ def test_packed_entries_unpack_into_an_empty_cache_and_are_read_back_without_pla
     _no_play(monkeypatch)
     read = _evaluate(agents, partners, EvalCache(tmp_path / "fresh"))
     pd.testing.assert_frame_equal(read, played, check_dtype=False)
+
+
+def test_packing_the_same_games_twice_gives_the_same_bytes(tmp_path) -> None:
+    """The pack is committed: a redraw that changes no game must leave it byte for byte, whatever the
+    (unique) temporary file it was written through was called."""
+    agents, partners = _contestants(tmp_path)
+    cache = EvalCache(tmp_path / "cache")
+    _evaluate(agents, partners, cache)
+    cache.pack(tmp_path / "a", since=0)
+    time.sleep(1.1)  # a gzip header dated by the clock would now differ
+    cache.pack(tmp_path / "b", since=0)
+    for name in ("games.csv.gz", "handovers.csv.gz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
 
 def test_pack_keeps_only_the_entries_used_since_and_unpacked_ones_only_once_read(tmp_path) -> None:
