@@ -142,14 +142,14 @@ def _configure_train(algorithm: str) -> Callable[[argparse.ArgumentParser], None
 def _run_train(algorithm: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
         from agents.e3t import TrainConfig, algorithm_defaults, train
-        from agents.run_folder import RunFolderError, saved_settings
+        from agents.run_folder import RunConfigError, RunFolderError, saved_settings
 
         # an option left out takes the algorithm's default, or on --resume the run's own value
         base = {**algorithm_defaults(algorithm), **(saved_settings(args.out, TrainConfig) if args.resume else {})}
         config = dataclasses.replace(dataclass_from_args(TrainConfig, args, base), algorithm=algorithm)
         try:
             result = train(config, out=args.out, resume=args.resume, progress=not args.no_progress)
-        except RunFolderError as exc:
+        except (RunFolderError, RunConfigError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         print(f"final checkpoint: {result.checkpoint}")

@@ -30,9 +30,9 @@ from agents.checkpoint import CheckpointError, CheckpointHeader, load_checkpoint
 from agents.e3t import TrainConfig as _E3T_DEFAULTS  # one source of truth for the shared PPO settings
 from agents.networks import NetworkConfig, PolicyNet
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION
-from agents.overcooked.layouts import Layout, load_layout, parse_grid
+from agents.overcooked.layouts import Layout
 from agents.ppo import minibatch_indices, normalize, ppo_policy_loss, ppo_value_loss
-from agents.run_folder import RunFolderError, saved_settings
+from agents.run_folder import RunConfigError, RunFolderError, saved_settings
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
 FINAL_FILE = "final.safetensors"
@@ -109,12 +109,6 @@ class BaselineConfig:
 
 
 C = TypeVar("C", bound=BaselineConfig)
-
-
-def make_layout(config: BaselineConfig) -> Layout:
-    if config.layout_grid:
-        return parse_grid(config.layout_grid.split("/"), name=config.layout)
-    return load_layout(config.layout)
 
 
 def plain_network_config(config: BaselineConfig, layout: Layout) -> NetworkConfig:
@@ -276,7 +270,7 @@ def run_train_command(cls: type[C], train: Callable[..., RunResult], args: argpa
     """The body of ``python -m agents train mep|fcp|pbt``: build the config, train, print the result."""
     try:
         result = train(config_from_args(cls, args), out=args.out, resume=args.resume, progress=not args.no_progress)
-    except RunFolderError as exc:
+    except (RunFolderError, RunConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"final checkpoint: {result.checkpoint}" if result.done else f"stopped early; latest: {result.checkpoint}")

@@ -60,7 +60,7 @@ from agents.networks import (
 )
 from agents.overcooked.encoding import LOSSLESS_CHANNELS, LOSSLESS_VERSION, LosslessEncoder
 from agents.overcooked.engine import NUM_ACTIONS, Engine, State
-from agents.overcooked.layouts import Layout, load_layout, parse_grid
+from agents.overcooked.layouts import Layout
 from agents.ppo import (
     RolloutBuffer,
     categorical_sample,
@@ -74,7 +74,7 @@ from agents.ppo import (
     soft_update,
     step_with_partner,
 )
-from agents.run_folder import RESUME_FILE, open_run
+from agents.run_folder import RESUME_FILE, open_run, run_layout
 from agents.run_folder import save_resume as write_resume
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
@@ -198,12 +198,6 @@ class TrainResult:
     """Every update's metrics from this call."""
 
 
-def make_layout(config: TrainConfig) -> Layout:
-    if config.layout_grid:
-        return parse_grid(config.layout_grid.split("/"), name=config.layout)
-    return load_layout(config.layout)
-
-
 def network_config(config: TrainConfig, layout: Layout) -> NetworkConfig:
     return NetworkConfig(in_channels=LOSSLESS_CHANNELS, height=layout.height, width=layout.width,
                          channels=config.channels, hidden=config.hidden, action_input=config.use_predictor,
@@ -270,7 +264,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
     torch.set_num_threads(config.threads)
 
     # --- environment ---------------------------------------------------------------------------
-    layout = make_layout(config)
+    layout = run_layout(config)
     engine = Engine(layout, rules=config.rules, horizon=config.horizon)  # type: ignore[arg-type]
     encoder = LosslessEncoder(engine)
     n, t_len, k = config.num_envs, config.num_steps, config.context_len

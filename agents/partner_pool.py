@@ -32,7 +32,6 @@ from agents.baselines import (
     TIMING_PARTS,
     BaselineConfig,
     initial_hypers,
-    make_layout,
     plain_network_config,
     ppo_update,
     progress_bar,
@@ -51,7 +50,7 @@ from agents.ppo import (
     seed_everything,
     step_with_partner,
 )
-from agents.run_folder import RESUME_FILE, save_resume
+from agents.run_folder import RESUME_FILE, run_layout, save_resume
 
 STAGE = "ego"
 
@@ -111,7 +110,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
         raise ValueError(f"{out / RESUME_FILE} holds stage {saved.get('stage')!r}, not {STAGE!r}")
     torch.set_num_threads(config.threads)
 
-    layout = make_layout(config)
+    layout = run_layout(config)
     engine = Engine(layout, rules=config.rules, horizon=config.horizon)  # type: ignore[arg-type]
     encoder = LosslessEncoder(engine)
     n, t_len = config.num_envs, config.num_steps

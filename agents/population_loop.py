@@ -37,7 +37,6 @@ from agents.baselines import (
     TIMING_PARTS,
     BaselineConfig,
     initial_hypers,
-    make_layout,
     plain_network_config,
     ppo_update,
     progress_bar,
@@ -57,7 +56,7 @@ from agents.ppo import (
     seed_everything,
     step_with_partner,
 )
-from agents.run_folder import RESUME_FILE, save_resume
+from agents.run_folder import RESUME_FILE, run_layout, save_resume
 
 STAGE = "population"
 POOL_DIR = "pool"
@@ -137,7 +136,7 @@ def restore_initial_snapshots(out: Path, config: BaselineConfig, snapshots: Sequ
     if not missing:
         return []
     with torch.random.fork_rng(devices=[]):
-        nets = initial_member_nets(config, make_layout(config), population)
+        nets = initial_member_nets(config, run_layout(config), population)
     for k in missing:
         write_snapshot(out, config=config, net=nets[k], member=k, update=0, metrics={})
     return list(missing.values())
@@ -201,7 +200,7 @@ def train_population(config: BaselineConfig, *, out: Path, population: int, entr
     torch.set_num_threads(config.threads)
 
     # --- environment: member k owns environments k*n .. (k+1)*n - 1 ------------------------------
-    layout = make_layout(config)
+    layout = run_layout(config)
     engine = Engine(layout, rules=config.rules, horizon=config.horizon)  # type: ignore[arg-type]
     encoder = LosslessEncoder(engine)
     size, n, t_len = population, config.num_envs, config.num_steps

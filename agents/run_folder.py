@@ -18,6 +18,7 @@ import torch
 
 from agents.atomic_file import atomic_write
 from agents.networks import check_precision
+from agents.overcooked.layouts import Layout, load_layout, parse_grid
 
 RESUME_FILE = "resume.pt"
 CONFIG_FILE = "config.json"
@@ -29,6 +30,18 @@ C = TypeVar("C")
 
 class RunFolderError(RuntimeError):
     """The run folder cannot be used as asked (exists without --resume, or has nothing to resume)."""
+
+
+class RunConfigError(ValueError):
+    """The run's settings cannot be used (an unknown layout, a precision not offered). Raised before a fresh
+    run's folder is made, so that the corrected command is not refused for a folder the typo left."""
+
+
+def run_layout(config: Any) -> Layout:
+    """The layout a training config names: its inline ``layout_grid`` if it has one, else ``layout``."""
+    if config.layout_grid:
+        return parse_grid(config.layout_grid.split("/"), name=config.layout)
+    return load_layout(config.layout)
 
 
 def resumable(cls: type) -> tuple[str, ...]:
@@ -57,7 +70,11 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
     every setting it ignores because the run's saved value stands.
     """
     assert dataclasses.is_dataclass(config) and not isinstance(config, type)
-    check_precision(config.precision)  # type: ignore[attr-defined]
+    try:
+        check_precision(config.precision)  # type: ignore[attr-defined]
+        run_layout(config)
+    except ValueError as exc:
+        raise RunConfigError(str(exc)) from exc
     cls = type(config)
     if not resume:
         if out.exists() and any(out.iterdir()):

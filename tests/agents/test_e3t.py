@@ -83,6 +83,19 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
         train(config, out=tmp_path / "run", progress=False)
 
 
+@pytest.mark.parametrize("algorithm", ["e3t", "sp", "mep", "fcp", "pbt"])
+def test_a_mistyped_layout_or_precision_is_an_error_line_and_leaves_no_folder_behind(tmp_path, capsys, algorithm):
+    """Otherwise the corrected command would be refused: 'already exists; pass --resume'."""
+    from agents.__main__ import main
+
+    run = tmp_path / "run"
+    assert main(["train", algorithm, "--layout", "cramped_rom", "--no-progress", "--out", str(run)]) == 2
+    assert "error: unknown layout 'cramped_rom'; known layouts: asymmetric_advantages" in capsys.readouterr().err
+    assert main(["train", algorithm, "--precision", "fp16", "--no-progress", "--out", str(run)]) == 2
+    assert "error: precision must be one of float32, bfloat16, auto, got 'fp16'" in capsys.readouterr().err
+    assert not run.exists()
+
+
 def test_resume_of_an_empty_folder_is_refused(tmp_path):
     with pytest.raises(RunFolderError, match="resume"):
         train(_tiny_config(), out=tmp_path / "nothing", resume=True, progress=False)
