@@ -86,18 +86,25 @@ class Recorder:
             pause = self.interval_s if ok else min(2.0, pause * 2)
 
     async def flush(self) -> bool:
-        """Commit what is queued, at most ``batch_rows`` steps per transaction; False (everything
-        not committed kept, in order, for the next try) on failure."""
+        """Commit what was queued when it was called, at most ``batch_rows`` steps per transaction; False
+        (everything not committed kept, in order, for the next try) on failure.
+
+        Rows queued while it writes wait for the next flush: under a steady stream of steps, a flush
+        that also chased those would never return, and a round end awaiting it would never be sent.
+        """
         async with self._lock:
+            steps_due, updates_due = len(self._steps), len(self._updates)
+            if not (steps_due or updates_due or self._events):
+                return True
             while True:
-                if not (self._steps or self._events or self._updates):
-                    return True
-                steps, self._steps = self._steps[:self.batch_rows], self._steps[self.batch_rows:]
+                take = min(steps_due, self.batch_rows)
+                last = take == steps_due
+                steps, self._steps = self._steps[:take], self._steps[take:]
                 events, self._events = self._events, []
                 # A round's update (its end) must not commit before its steps: it goes with the last batch.
                 updates: list[RoundUpdate] = []
-                if not self._steps:
-                    updates, self._updates = self._updates, []
+                if last:
+                    updates, self._updates = self._updates[:updates_due], self._updates[updates_due:]
                 self._in_flight = len(steps)
                 started = time.perf_counter()
                 try:
@@ -121,8 +128,9 @@ class Recorder:
                     log.warning("the database is writable again after %.1f s; %d steps still queued",
                                 time.monotonic() - self._failing_since, len(self._steps))
                     self._failing_since = None
-                if not self._steps and not self._updates:
+                if last:
                     return True
+                steps_due -= take
 
     async def flush_until_done(self, *, attempts: int, pause_s: float = 0.5) -> bool:
         for attempt in range(attempts):

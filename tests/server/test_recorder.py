@@ -76,3 +76,38 @@ def test_a_failed_flush_keeps_the_rows_for_the_next_try(sqlite_url):
     assert asyncio.run(scenario()) == (False, 1, True)
     assert metrics.write_failures == 1
     db.close()
+
+
+def test_a_flush_returns_while_games_keep_queueing_steps_and_commits_the_round_end_after_its_steps(sqlite_url):
+    """A step arrives during every write (many games ticking): the flush a round end awaits must still
+    return, having committed what was queued before it, the end with its steps."""
+    db = Database(url=sqlite_url)
+    migrate.upgrade(db.engine)
+    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
+                                                          agent_algorithm="scripted", human_seat=0, seed=0,
+                                                          tick_ms=150.0, round_steps=3, rules="paper")),
+                                         s.flush(), r.id)[2])
+    recorder = Recorder(db=db, metrics=Metrics(), interval_s=1.0, batch_rows=2)
+    write = db.write
+    ticks = iter(range(5, 10_000))
+
+    async def write_while_a_game_ticks(fn):
+        recorder.step(_step(round_id, next(ticks)))  # queued while this transaction is written
+        return await write(fn)
+
+    db.write = write_while_a_game_ticks  # type: ignore[method-assign]
+    ended: list[int] = []
+
+    def end_round(session) -> None:  # what a round end records: it must see all of its steps
+        ended.append(int(session.scalar(select(func.count()).select_from(Step).where(Step.round_id == round_id))))
+
+    async def scenario() -> bool:
+        for t in range(5):
+            recorder.step(_step(round_id, t))
+        recorder.update(end_round)
+        return await asyncio.wait_for(recorder.flush(), timeout=30)  # the old flush never returned
+
+    assert asyncio.run(scenario())
+    assert ended == [5]  # 5 steps due, in batches of 2: the end went with the third batch, not before
+    assert recorder.backlog == 3  # the steps queued during those three writes wait for the next flush
+    db.close()
