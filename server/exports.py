@@ -51,7 +51,9 @@ class _Study:
 
     loaded: list[Loaded]
     rounds: dict[int, list[Round]]
-    """participant id -> the study rounds (not the practice), by round index and attempt."""
+    """participant id -> the study rounds (not the practice) their flow recorded a start of, by round index
+    and attempt. A game whose start was refused (its event never written) is left out: it may repeat the
+    round index and attempt of the one that followed it."""
 
 
 def _read_study(session: Session, protocol: Protocol) -> _Study:
@@ -64,9 +66,11 @@ def _read_study(session: Session, protocol: Protocol) -> _Study:
             events[row.participant_id].append(row)
     loaded = [load_participant(session, protocol, p, events[p.id]) for p in participants]
     rounds: dict[int, list[Round]] = {p.id: [] for p in participants}
+    started = {p.id: {e.round_id for e in events[p.id] if e.round_id is not None} for p in participants}
     for game in session.scalars(select(Round).where(Round.participant_id.is_not(None)).order_by(Round.id)):
-        if game.participant_id in rounds and game.meta.get("kind") == "round":
-            rounds[game.participant_id].append(game)
+        pid = game.participant_id
+        if pid in rounds and game.meta.get("kind") == "round" and game.id in started[pid]:
+            rounds[pid].append(game)
     for games in rounds.values():
         games.sort(key=lambda g: (int(g.meta["round_index"]), int(g.meta["attempt"]), g.id))
     return _Study(loaded=loaded, rounds=rounds)

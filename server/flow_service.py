@@ -15,6 +15,7 @@ longer runs settles it the same way, so a restart or a lost callback never leave
 from __future__ import annotations
 
 import asyncio
+import collections
 import datetime as dt
 import logging
 import secrets
@@ -169,6 +170,9 @@ class StudyService:
         self.games = games
         self.folds = FoldCache(protocol)
         self._settling: set[asyncio.Task[Any]] = set()
+        # One start at a time per participant: two overlapping starts (a second tab, a client retry)
+        # would both pass the flow's check and make two games of one round.
+        self._starting: collections.defaultdict[str, asyncio.Lock] = collections.defaultdict(asyncio.Lock)
 
     # -- enrolment ------------------------------------------------------------------------------
 
@@ -296,6 +300,10 @@ class StudyService:
         return view
 
     async def start_tutorial(self, token: str) -> dict[str, Any]:
+        async with self._starting[token]:
+            return await self._start_tutorial(token)
+
+    async def _start_tutorial(self, token: str) -> dict[str, Any]:
         loaded = await run_in_threadpool(self._read, token)
         loaded.flow.advance(loaded.position, F.start_tutorial())  # refuse early, before making a game
         previous = _last_start(loaded.events)
@@ -310,6 +318,10 @@ class StudyService:
         return {"game_id": game.round_id, "ws_path": game.ws_path, "kind": "tutorial", "round": None}
 
     async def start_round(self, token: str, index: int) -> dict[str, Any]:
+        async with self._starting[token]:
+            return await self._start_round(token, index)
+
+    async def _start_round(self, token: str, index: int) -> dict[str, Any]:
         loaded = await run_in_threadpool(self._read, token)
         if await self._settle_if_gone(loaded):
             loaded = await run_in_threadpool(self._read, token)

@@ -3,19 +3,23 @@ and a participant's link reaches their own session only (docs/participant_api.md
 
 from __future__ import annotations
 
+import io
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
+import pandas as pd
 import pytest
 from sqlalchemy import create_engine, func, select
 from sqlalchemy.orm import Session
 from websockets.asyncio.client import connect
 
-from server.models import ParticipantEvent, QuestionnaireAnswer
+from server.models import Participant as ParticipantRow
+from server.models import ParticipantEvent, QuestionnaireAnswer, Round, Step
 from server.protocol import ReadyMessage
-from tests.server.study_utils import Participant, enrol, in_thread, study_settings
+from tests.server.study_utils import ADMIN, Participant, enrol, in_thread, study_settings
 from tests.server.utils import live_server
 
 
@@ -135,6 +139,48 @@ def test_a_reload_before_connecting_resumes_the_same_game_and_a_dropped_round_is
     second = p.post("rounds/0/start").json()
     assert _play(base, second["ws_path"]) == "completed"
     assert _wait_stage(p, "between_rounds")["round"]["index"] == 1
+
+
+def test_overlapping_starts_of_one_round_make_one_game_and_the_others_are_refused(server):
+    """A second tab or a client retry: without a lock per participant both passed the flow's check and the
+    export got two rows for one (round, attempt)."""
+    base, url = server
+    p = Participant(base, enrol(base)[0]["token"])
+    _to_rounds(base, p)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        responses = list(pool.map(lambda _: p.post("rounds/0/start"), range(4)))
+    codes = sorted(r.status_code for r in responses)
+    assert codes == [200, 409, 409, 409], [r.text for r in responses]
+    game_id = next(r for r in responses if r.status_code == 200).json()["game_id"]
+    engine = create_engine(url)
+    with Session(engine) as session:
+        token = p.api.rsplit("/", 1)[-1]
+        pid = session.scalar(select(ParticipantRow.id).where(ParticipantRow.token == token))
+        games = session.scalars(select(Round.id).where(Round.participant_id == pid)).all()
+    assert len(games) == 2 and game_id in games  # the practice and the one round
+
+    # A game whose start was refused anyway (its start event not written, e.g. the database failed then)
+    # repeats the round and attempt of the game that followed it: the exports leave it out.
+    assert _play(base, next(r for r in responses if r.status_code == 200).json()["ws_path"]) == "completed"
+    with Session(engine) as session, session.begin():
+        real = session.get(Round, game_id)
+        columns = {c.key: getattr(real, c.key) for c in Round.__table__.columns if c.key != "id"}
+        phantom = Round(**{**columns, "status": "abandoned", "end_detail": "the start was refused"})
+        session.add(phantom)
+        session.flush()
+        first = session.scalars(select(Step).where(Step.round_id == game_id, Step.timestep == 0)).one()
+        session.add(Step(**{**{c.key: getattr(first, c.key) for c in Step.__table__.columns}, "round_id": phantom.id}))
+        code = session.scalar(select(ParticipantRow.code).where(ParticipantRow.id == pid))
+    engine.dispose()
+    exported = {}
+    for name in ("rounds", "steps", "human_ai_trials"):
+        response = httpx.get(f"{base}/api/admin/exports/{name}.csv", auth=ADMIN, timeout=60)
+        assert response.status_code == 200 and response.text.count("\n") > 1, (name, response.text[-300:])
+        exported[name] = pd.read_csv(io.StringIO(response.text))
+    rounds = exported["rounds"][exported["rounds"]["participant_id"] == code]
+    assert rounds[["round_index", "attempt", "status"]].values.tolist() == [[0, 1, "completed"]]
+    steps = exported["steps"][exported["steps"]["participant_id"] == code]
+    assert len(steps) == 20 and steps["step"].is_unique
 
 
 def test_the_questionnaire_refuses_a_missing_or_out_of_range_answer_and_keeps_nothing(server):
