@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +20,8 @@ import pandas as pd
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from server.flow_service import Loaded, iso, load_participant
-from server.models import Participant, ParticipantEvent, QuestionnaireAnswer, Round, RoundStatus, Step
+from server.flow_service import Loaded, iso, load_participant, study_participants
+from server.models import ParticipantEvent, QuestionnaireAnswer, Round, RoundStatus, Step
 from study import export_schema as S
 from study.flow import Answers, EventKind
 from study.protocol import Protocol
@@ -29,6 +30,7 @@ from study.trials import trials_frame
 EXPORT_ORDER: tuple[str, ...] = ("participants", "assignments", "rounds", "steps", "questionnaires",
                                  "human_ai_trials")
 SOUP_REWARD = 20.0
+log = logging.getLogger(__name__)
 
 
 def csv_text(table: S.Table, rows: list[dict[str, Any]] | pd.DataFrame, *, header: bool) -> str:
@@ -57,8 +59,11 @@ class _Study:
 
 
 def _read_study(session: Session, protocol: Protocol) -> _Study:
-    participants = list(session.scalars(select(Participant).where(Participant.assignment.is_not(None))
-                                        .order_by(Participant.participant_index, Participant.id)))
+    participants, others = study_participants(session, protocol)
+    if others:
+        log.warning("exporting the %d participants of protocol %r (sha256 %s) only; also in the database: %s",
+                    len(participants), protocol.name, protocol.sha256[:12],
+                    ", ".join(f"{n} under {k}" for k, n in others.items()))
     events: dict[int, list[ParticipantEvent]] = {p.id: [] for p in participants}
     for row in session.scalars(select(ParticipantEvent).order_by(ParticipantEvent.participant_id,
                                                                  ParticipantEvent.seq)):

@@ -76,6 +76,26 @@ def completion_code() -> str:
     return f"E3T-{''.join(pick[:4])}-{''.join(pick[4:])}"
 
 
+def study_participants(session: Session, protocol: Protocol) -> tuple[list[Participant], dict[str, int]]:
+    """The participants assigned under ``protocol`` (its name and its bytes), in index order, and how many
+    were assigned under others, by ``"name (sha256 prefix)"``.
+
+    Progress and exports cover the first only: a participant's flow cannot be read under a protocol other
+    than their own, so one pilot under ``demo.toml`` (or an edited protocol file) in the same database
+    would otherwise fail the whole page or export.
+    """
+    ours, others = [], collections.Counter[str]()
+    for p in session.scalars(select(Participant).where(Participant.assignment.is_not(None))
+                             .order_by(Participant.participant_index, Participant.id)):
+        assigned = p.assignment or {}
+        name, sha = assigned.get("protocol"), str(assigned.get("protocol_sha256", ""))
+        if name == protocol.name and sha == protocol.sha256:
+            ours.append(p)
+        else:
+            others[f"{name} (sha256 {sha[:12]})"] += 1
+    return ours, dict(others)
+
+
 def flow_of(protocol: Protocol, participant: Participant) -> ParticipantFlow:
     if participant.assignment is None:
         raise ParticipantNotFound("this participant was not enrolled in a study")

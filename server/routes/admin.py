@@ -18,8 +18,8 @@ from starlette.concurrency import iterate_in_threadpool, run_in_threadpool
 from server.auth import SESSION_COOKIE, AdminAuthDep, AdminDep, refuse_foreign_origin
 from server.deps import DatabaseDep, GamesDep, MetricsDep, RegistryDep, SessionDep
 from server.exports import EXPORT_ORDER, export_chunks
-from server.flow_service import StudyService, iso, load_participant
-from server.models import Participant, ParticipantEvent, Round
+from server.flow_service import StudyService, iso, load_participant, study_participants
+from server.models import ParticipantEvent, Round
 from server.routes.participants import StudyDep
 from server.schemas import AgentPublic, AgentsAdmin, RefusedCheckpoint, RoundPublic
 from server.study_agents import MissingAgent
@@ -72,8 +72,7 @@ def read_session(username: AdminDep) -> dict[str, str]:
 
 def _progress(session: Session, study: StudyService) -> dict[str, Any]:
     protocol = study.protocol
-    participants = list(session.scalars(select(Participant).where(Participant.assignment.is_not(None))
-                                        .order_by(Participant.participant_index, Participant.id)))
+    participants, others = study_participants(session, protocol)
     events: dict[int, list[ParticipantEvent]] = {p.id: [] for p in participants}
     for row in session.scalars(select(ParticipantEvent).order_by(ParticipantEvent.participant_id,
                                                                  ParticipantEvent.seq)):
@@ -100,7 +99,7 @@ def _progress(session: Session, study: StudyService) -> dict[str, Any]:
                      "enrolled_at": iso(p.created_at), "last_event_at": iso(last)})
     return {"study": {"name": protocol.name, "title": protocol.title, "rounds_total": protocol.n_rounds,
                       "layouts": list(protocol.layouts)},
-            "totals": totals, "participants": rows}
+            "totals": totals, "participants": rows, "other_protocols": others}
 
 
 @router.get("/participants")

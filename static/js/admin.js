@@ -128,7 +128,10 @@ async function loadParticipants(section, totalsBox) {
       el("td", {}, link)));
   }
   table.append(body);
-  section.replaceChildren(section.firstChild, rows.length ? table : el("p", {}, "No participants yet."));
+  const others = Object.entries(data.other_protocols || {});
+  const note = others.length ? [el("p", { class: "muted", "data-other-protocols": "" },
+    `Not shown (assigned under another protocol than this server runs): ${others.map(([k, n]) => `${n} under ${k}`).join(", ")}.`)] : [];
+  section.replaceChildren(section.firstChild, rows.length ? table : el("p", {}, "No participants yet."), ...note);
 }
 
 function enrolForm() {

@@ -18,7 +18,7 @@ from server.registry import AgentRegistry
 from server.study_agents import MissingAgent, resolve_agents
 from study import export_schema as S
 from study.protocol import PAPER_PROTOCOL, load_protocol
-from tests.server.study_utils import ADMIN, bots, enrol, study_settings
+from tests.server.study_utils import ADMIN, SHORT_PROTOCOL, bots, enrol, study_settings
 from tests.server.utils import FakePolicy, live_server
 
 ADMIN_ENDPOINTS = [("GET", "/api/admin/session"), ("GET", "/api/admin/participants"),
@@ -185,3 +185,27 @@ def test_an_unknown_export_is_not_found(played):
     base, _ = played
     assert httpx.get(f"{base}/api/admin/exports/secrets.csv", auth=ADMIN).status_code == 404
     assert httpx.get(f"{base}/api/admin/exports/steps.json", auth=ADMIN).status_code == 404
+
+
+def test_participants_of_another_protocol_in_the_database_are_counted_not_fatal_to_progress_or_exports(
+        sqlite_url, tmp_path):
+    """A pilot under an earlier version of the protocol file shares the database: the page and the exports
+    cover this protocol's participants and say how many others there are, instead of failing."""
+    with live_server(study_settings(sqlite_url)) as base:
+        enrol(base, count=2)
+    edited = tmp_path / "short_protocol.toml"
+    edited.write_text(SHORT_PROTOCOL.read_text() + "\n# edited after the pilot\n")
+    with live_server(study_settings(sqlite_url, protocol=edited)) as base:
+        bots(base, 1)
+        progress = httpx.get(f"{base}/api/admin/participants", auth=ADMIN, timeout=30)
+        assert progress.status_code == 200, progress.text
+        body = progress.json()
+        assert body["totals"]["enrolled"] == 1 and [p["stage"] for p in body["participants"]] == ["done"]
+        [(other, count)] = body["other_protocols"].items()
+        assert count == 2 and other.startswith(body["study"]["name"] + " (sha256 ")
+        out = tmp_path / "exports"
+        out.mkdir()
+        for name in S.TABLES:
+            (out / f"{name}.csv").write_bytes(_download(base, name).content)
+    assert len(S.PARTICIPANTS.read(out)) == 1
+    assert len(S.ROUNDS.read(out)) == 2 and len(S.STEPS.read(out)) == len(S.HUMAN_AI_TRIALS.read(out)) == 2 * 20
