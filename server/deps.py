@@ -1,13 +1,11 @@
-"""Dependency aliases for the routers: the app's settings, database, agents, games and admin auth."""
+"""Dependency aliases for the routers: the app's settings, database, agents and games (admin auth: ``server.auth``)."""
 
 from __future__ import annotations
 
-import secrets
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
-from fastapi.security import HTTPBasic, HTTPBasicCredentials
+from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from server.config import Settings
@@ -49,18 +47,3 @@ SessionDep = Annotated[Session, Depends(get_session)]
 RegistryDep = Annotated[AgentRegistry, Depends(get_registry)]
 GamesDep = Annotated[GameManager, Depends(get_games)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
-
-_basic = HTTPBasic(realm="e3t-study admin")
-
-
-def require_admin(settings: SettingsDep, credentials: Annotated[HTTPBasicCredentials, Depends(_basic)]) -> str:
-    """HTTP Basic against the configured admin credentials, compared in constant time."""
-    user_ok = secrets.compare_digest(credentials.username.encode(), settings.admin_user.encode())
-    password_ok = secrets.compare_digest(credentials.password.encode(), settings.admin_password.encode())
-    if not (user_ok and password_ok):
-        raise HTTPException(status_code=status.HTTP_401_UNAUTHORIZED, detail="wrong admin credentials",
-                            headers={"WWW-Authenticate": 'Basic realm="e3t-study admin"'})
-    return credentials.username
-
-
-AdminDep = Annotated[str, Depends(require_admin)]
