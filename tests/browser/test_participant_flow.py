@@ -202,3 +202,23 @@ def test_a_participant_goes_from_consent_to_thank_you_and_the_admin_downloads_th
     assert "e2e-1" in files["participants"]
     assert files["steps"].count("\n") > ROUND_STEPS  # every played tick is exported
     assert page.js_errors == []
+
+
+def test_the_admin_page_says_how_many_participants_of_another_protocol_it_leaves_out(page, sqlite_url, tmp_path):
+    edited = tmp_path / "short_protocol.toml"
+    edited.write_text(SHORT_PROTOCOL.read_text() + "\n# edited after the pilot\n")
+    for protocol, count in ((SHORT_PROTOCOL, 2), (edited, 1)):  # a pilot, then the study, in one database
+        with live_server(settings_for(sqlite_url, protocol=protocol)) as base:
+            enrolled = httpx.post(f"{base}/api/admin/participants", json={"count": count},
+                                  auth=("admin", "secret"), timeout=10)
+            assert enrolled.status_code == 201, enrolled.text
+    with live_server(settings_for(sqlite_url, protocol=edited)) as base:
+        page.goto(f"{base}/admin")
+        page.get_by_label("User name").fill("admin")
+        page.get_by_label("Password").fill("secret")
+        page.get_by_label("Password").press("Enter")
+        page.locator("table tbody tr").first.wait_for()
+        assert page.locator("table tbody tr").count() == 1
+        note = page.locator("[data-other-protocols]")
+        assert "2 under " in note.inner_text() and "another protocol" in note.inner_text()
+    assert page.js_errors == []
