@@ -206,10 +206,17 @@ def _chunks(name: str, session: Session, protocol: Protocol) -> Iterator[str]:
 
 
 def export_chunks(name: str, sessions: sessionmaker[Session], protocol: Protocol) -> Iterator[str]:
-    """The CSV text of one table, in pieces, read in one session (one consistent snapshot on PostgreSQL)."""
+    """The CSV text of one table, in pieces, read in one session.
+
+    On PostgreSQL the session is one REPEATABLE READ snapshot, so a table downloaded while the study runs
+    is as the database was when the download began (READ COMMITTED, the default, would let rounds that
+    start or end during it show up half-way). SQLite's readers see each statement's latest commit.
+    """
     if name not in EXPORT_ORDER:
         raise KeyError(f"no export {name!r}; exports: {', '.join(EXPORT_ORDER)}")
     with sessions() as session:
+        if session.get_bind().dialect.name == "postgresql":
+            session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
         yield from _chunks(name, session, protocol)
 
 

@@ -209,3 +209,31 @@ def test_participants_of_another_protocol_in_the_database_are_counted_not_fatal_
             (out / f"{name}.csv").write_bytes(_download(base, name).content)
     assert len(S.PARTICIPANTS.read(out)) == 1
     assert len(S.ROUNDS.read(out)) == 2 and len(S.STEPS.read(out)) == len(S.HUMAN_AI_TRIALS.read(out)) == 2 * 20
+
+
+@pytest.mark.postgres
+def test_an_export_on_postgres_reads_one_snapshot_while_the_study_goes_on(postgres_url, monkeypatch):
+    from sqlalchemy import func, select
+
+    from server import exports, migrate
+    from server.db import Database
+    from server.models import Round
+
+    db = Database(url=postgres_url)
+    migrate.upgrade(db.engine)
+
+    def add_round() -> None:  # a game starting elsewhere while the download runs
+        db.write_sync(lambda s: s.add(Round(layout="cramped_room", agent_name="stay", agent_algorithm="scripted",
+                                            human_seat=0, seed=0, tick_ms=150.0, round_steps=3, rules="paper")))
+
+    def count_twice(name, session, protocol):
+        yield str(session.scalar(select(func.count()).select_from(Round)))
+        add_round()
+        yield str(session.scalar(select(func.count()).select_from(Round)))
+
+    monkeypatch.setattr(exports, "_chunks", count_twice)
+    add_round()
+    try:
+        assert list(exports.export_chunks("rounds", db.sessions, load_protocol(SHORT_PROTOCOL))) == ["1", "1"]
+    finally:
+        db.close()
