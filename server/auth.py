@@ -7,6 +7,8 @@ the page, for the double-submit header ``X-CSRF-Token``). A state-changing reque
 the cookie must carry that header, or an ``Origin`` that is the server's own; any request whose
 ``Origin`` is another site's is refused, whatever its credentials. HTTP Basic (command line, bots)
 needs no CSRF token: browsers never send it on their own, since the server never asks for it.
+Failed logins are throttled per client address (``LoginThrottle``): guessing the password from one
+address is slow, and a flood of wrong guesses is refused before scrypt runs.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ import base64
 import binascii
 import hashlib
 import hmac
+import math
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -28,6 +32,8 @@ CSRF_COOKIE = "e3t_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 _SCRYPT = {"n": 2**14, "r": 8, "p": 1}
+LOGIN_FAILURES_LIMIT = 10
+LOGIN_WINDOW_S = 300.0
 
 
 def hash_password(password: str, *, salt: bytes | None = None) -> str:
@@ -60,6 +66,41 @@ def check_password_hash(stored: str) -> None:
                          "`e3t-study hash-password`)")
 
 
+class LoginThrottle:
+    """Wrong logins per client address: after ``limit`` of them within ``window_s``, that address is refused
+    (429, without checking the password) until the oldest leaves the window. A right login clears it.
+
+    Behind a reverse proxy every client has the proxy's address: run uvicorn with ``--proxy-headers``
+    (and ``--forwarded-allow-ips``) so that one guesser does not lock the researcher out too.
+    """
+
+    def __init__(self, *, limit: int = LOGIN_FAILURES_LIMIT, window_s: float = LOGIN_WINDOW_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.limit, self.window_s, self._clock = limit, window_s, clock
+        self._failures: dict[str, list[float]] = {}
+        self._lock = threading.Lock()
+
+    def retry_after(self, client: str) -> float:
+        """Seconds until ``client`` may try again (0: now)."""
+        with self._lock:
+            recent = self._recent(client)
+            return 0.0 if len(recent) < self.limit else recent[0] + self.window_s - self._clock()
+
+    def failed(self, client: str) -> None:
+        with self._lock:
+            if len(self._failures) > 10_000:  # bounded memory under a spray from many addresses
+                self._failures = {c: f for c in list(self._failures) if (f := self._recent(c))}
+            self._failures[client] = [*self._recent(client), self._clock()]
+
+    def succeeded(self, client: str) -> None:
+        with self._lock:
+            self._failures.pop(client, None)
+
+    def _recent(self, client: str) -> list[float]:
+        since = self._clock() - self.window_s
+        return [t for t in self._failures.get(client, ()) if t > since]
+
+
 @dataclass
 class AdminSession:
     username: str
@@ -78,10 +119,19 @@ class AdminAuth:
         self.secure_cookies = secure_cookies
         self._sessions: dict[str, AdminSession] = {}
         self._lock = threading.Lock()
+        self.throttle = LoginThrottle()
 
-    def check(self, username: str, password: str) -> bool:
+    def check(self, username: str, password: str, *, client: str | None = None) -> bool:
+        """Whether these are the admin's credentials. With ``client`` (the request's address) wrong tries
+        count towards its throttle, and a throttled client gets 429 before the password is checked."""
+        if client is not None and (wait := self.throttle.retry_after(client)) > 0:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                                f"too many wrong logins from this address; try again in {math.ceil(wait)} s",
+                                headers={"Retry-After": str(math.ceil(wait))})
         user_ok = hmac.compare_digest(username.encode(), self.username.encode())
         password_ok = verify_password(password, self._hash)  # always run: no timing hint about the user name
+        if client is not None:
+            (self.throttle.succeeded if user_ok and password_ok else self.throttle.failed)(client)
         return user_ok and password_ok
 
     def open_session(self) -> tuple[str, AdminSession]:
@@ -141,6 +191,10 @@ def _same_origin(request: Request, origin: str) -> bool:
     return origin in (f"http://{host}", f"https://{host}")
 
 
+def client_address(request: Request) -> str:
+    return request.client.host if request.client is not None else "unknown"
+
+
 def _basic(request: Request) -> tuple[str, str] | None:
     header = request.headers.get("authorization", "")
     scheme, _, value = header.partition(" ")
@@ -168,7 +222,7 @@ def admin_user(request: Request) -> str | None:
                                                                f"(log in again if this persists)")
         return session.username
     basic = _basic(request)
-    if basic is not None and auth.check(*basic):
+    if basic is not None and auth.check(*basic, client=client_address(request)):
         return basic[0]
     return None
 

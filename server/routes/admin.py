@@ -15,7 +15,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.concurrency import iterate_in_threadpool, run_in_threadpool
 
-from server.auth import SESSION_COOKIE, AdminAuthDep, AdminDep, refuse_foreign_origin
+from server.auth import SESSION_COOKIE, AdminAuthDep, AdminDep, client_address, refuse_foreign_origin
 from server.deps import DatabaseDep, GamesDep, MetricsDep, RegistryDep, SessionDep
 from server.exports import EXPORT_ORDER, export_chunks
 from server.flow_service import StudyService, iso, load_participant, study_participants
@@ -53,7 +53,8 @@ class EnrolBody(BaseModel):
 @router.post("/login", status_code=status.HTTP_204_NO_CONTENT)
 async def login(body: LoginBody, request: Request, response: Response, auth: AdminAuthDep) -> None:
     refuse_foreign_origin(request)
-    if not await run_in_threadpool(auth.check, body.username, body.password):  # scrypt: off the event loop
+    # scrypt: off the event loop
+    if not await run_in_threadpool(auth.check, body.username, body.password, client=client_address(request)):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong admin credentials")
     session_id, session = auth.open_session()
     auth.set_cookies(response, session_id, session)

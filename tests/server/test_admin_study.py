@@ -49,6 +49,7 @@ def test_admin_endpoints_refuse_without_credentials_or_with_wrong_ones(client):
         assert client.request(method, path, json={}).status_code == 401, path
         assert client.request(method, path, json={}, auth=("admin", "wrong")).status_code == 401, path
         assert client.request(method, path, json={}, auth=("root", "secret")).status_code == 401, path
+        client.app.state.admin_auth.throttle.succeeded("testclient")  # else 429 from the 11th wrong try
     assert client.get("/api/admin/session", auth=ADMIN).json() == {"username": "admin"}
 
 

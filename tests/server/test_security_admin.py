@@ -71,3 +71,39 @@ def test_a_participants_game_cannot_be_taken_by_guessing_its_id(client):
         assert first["type"] == "error" and first["code"] == "not_running"
     with client.websocket_connect(ticket["ws_path"]) as participant:  # the game is still there for its owner
         assert json.loads(participant.receive_text())["type"] == "game_start"
+
+
+def test_wrong_logins_from_one_address_are_throttled_before_the_password_is_checked(client, monkeypatch):
+    import server.auth as auth
+
+    for _ in range(auth.LOGIN_FAILURES_LIMIT):
+        assert client.post("/api/admin/login", json={"username": "admin", "password": "guess"}).status_code == 401
+    checked: list[str] = []
+    real = auth.verify_password
+    monkeypatch.setattr(auth, "verify_password",
+                        lambda password, stored: checked.append(password) or real(password, stored))
+    for attempt in ({"username": ADMIN[0], "password": "guess"}, {"username": ADMIN[0], "password": ADMIN[1]}):
+        refused = client.post("/api/admin/login", json=attempt)
+        assert refused.status_code == 429 and "too many wrong logins" in refused.json()["detail"]
+        assert 0 < int(refused.headers["retry-after"]) <= auth.LOGIN_WINDOW_S
+    basic = client.get("/api/admin/session", auth=("admin", "guess"))  # HTTP Basic counts the same way
+    assert basic.status_code == 429
+    assert checked == []  # a throttled address costs no scrypt
+
+
+def test_the_throttle_lets_an_address_try_again_once_its_oldest_failure_leaves_the_window():
+    from server.auth import LoginThrottle
+
+    now = [1000.0]
+    throttle = LoginThrottle(limit=3, window_s=60.0, clock=lambda: now[0])
+    for step in range(3):
+        assert throttle.retry_after("10.0.0.1") == 0.0
+        throttle.failed("10.0.0.1")
+        now[0] += 10.0 * (step < 2)  # failures at 1000, 1010, 1020
+    assert throttle.retry_after("10.0.0.1") == pytest.approx(40.0)  # the one at 1000 leaves at 1060
+    assert throttle.retry_after("10.0.0.2") == 0.0  # another address is not affected
+    now[0] = 1060.5
+    assert throttle.retry_after("10.0.0.1") == 0.0
+    throttle.failed("10.0.0.1")
+    throttle.succeeded("10.0.0.1")  # the researcher got it right: the count starts again
+    assert throttle.retry_after("10.0.0.1") == 0.0 and throttle._recent("10.0.0.1") == []
