@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import datetime as dt
 import logging
 import time
 from collections.abc import Callable
@@ -140,19 +141,24 @@ def warm_up_agents(registry: AgentRegistry) -> float:
 def recover_unfinished_rounds(db: Database) -> int:
     """Rounds a previous process left running or waiting are marked interrupted or abandoned.
 
-    A running round keeps every step that was flushed; its row gets the count and last score.
+    A running round keeps every step that was flushed; its row gets the count, the last score and, as its
+    end, the time of its last recorded step (or its start, or its creation: an empty ``ended_at`` would
+    read as "still running" in the exports).
     """
     def apply(session: Session) -> int:
         rows = session.scalars(select(Round).where(
             Round.status.in_([RoundStatus.RUNNING.value, RoundStatus.CREATED.value]))).all()
         for row in rows:
-            steps, score = session.execute(
-                select(func.count(), func.max(Step.score)).where(Step.round_id == row.id)).one()
+            steps, score, last = session.execute(
+                select(func.count(), func.max(Step.score), func.max(Step.server_time))
+                .where(Step.round_id == row.id)).one()
             running = row.status == RoundStatus.RUNNING.value
             row.status = (RoundStatus.INTERRUPTED if running else RoundStatus.ABANDONED).value
             row.end_detail = "the server process that ran it stopped"
             row.steps_played = int(steps)
             row.final_score = float(score or 0.0)
+            row.ended_at = (dt.datetime.fromtimestamp(float(last), dt.UTC) if last is not None
+                            else row.started_at or row.created_at)
         return len(rows)
 
     count = db.write_sync(apply)

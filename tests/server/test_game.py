@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import datetime as dt
 import time
 from pathlib import Path
 
@@ -163,8 +164,8 @@ def test_rounds_a_crashed_process_left_running_are_marked_interrupted_at_start_u
         session.flush()
         for t in range(3):
             session.add(Step(round_id=row.id, timestep=t, state={}, action_0=4, action_1=4, reward_0=0.0,
-                             reward_1=0.0, events=[[0, 0, 0], [0, 0, 0]], score=0.0, server_time=0.0,
-                             lateness_ms=0.0))
+                             reward_1=0.0, events=[[0, 0, 0], [0, 0, 0]], score=0.0,
+                             server_time=1_800_000_000.0 + t, lateness_ms=0.0))
         return row.id
 
     round_id = db.write_sync(seed)
@@ -172,6 +173,8 @@ def test_rounds_a_crashed_process_left_running_are_marked_interrupted_at_start_u
     db.close()
     recorded = Recorded(sqlite_url, round_id)
     assert (recorded.round.status, recorded.round.steps_played) == ("interrupted", 3)
+    # it ended at its last recorded step, not "still running" (an empty ended_at in the exports)
+    assert recorded.round.ended_at.replace(tzinfo=dt.UTC).timestamp() == 1_800_000_002.0
 
 
 class _Slow(PolicySession):
