@@ -79,7 +79,7 @@ def create_app(settings: Settings | None = None, *, loader: Loader | None | obje
         metrics = Metrics()
         unhook_gc = metrics.watch_gc()
         recorder = Recorder(db=db, metrics=metrics, interval_s=settings.flush_interval_s,
-                            batch_rows=settings.write_batch_rows)
+                            batch_rows=settings.write_batch_rows, rejected_file=settings.rejected_rows_file)
         recorder.start()
         manager = GameManager(settings=settings, registry=registry, db=db, recorder=recorder, metrics=metrics)
         agents_table = resolve_agents(protocol, registry, agent_map=settings.agent_map)

@@ -52,6 +52,9 @@ class Settings(BaseSettings):
     max_pending_rows: int = Field(default=200_000, ge=10)
     """If the database falls this far behind, running rounds end as 'storage_error' instead of
     buffering without bound."""
+    rejected_rows_file: Path = Path("rejected_rows.jsonl")
+    """Where rows the database refuses for their content (not for an outage) are kept, one JSON object a
+    line with the error, so that one bad row does not block every later write (``server.recorder``)."""
     write_batch_rows: int = Field(default=5000, ge=1)
     """Most step rows one transaction writes: a backlog that built up while the database was away
     goes in several short transactions, not one long one that games' round ends wait behind."""

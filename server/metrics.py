@@ -45,6 +45,7 @@ class Metrics:
         self.missed_ticks = 0
         self.rows_written = 0
         self.write_failures = 0
+        self.rows_rejected = 0  # refused by the database for their content, kept in the recorder's rejected file
         self.messages_dropped = 0  # server->client messages a slow reader's outbox had to drop
         self.messages_throttled = 0  # client->server messages dropped by the rate limit
         self.games_started = 0
@@ -112,6 +113,7 @@ class Metrics:
             "rows_written": self.rows_written,
             "rows_per_s": round(self.rows_written / elapsed, 1),
             "write_failures": self.write_failures,
+            "rows_rejected": self.rows_rejected,
             "messages_dropped": self.messages_dropped,
             "messages_throttled": self.messages_throttled,
             "pending_rows": pending_rows,

@@ -6,17 +6,25 @@ the last interval and a clean end loses nothing. A failed flush keeps everything
 (backing off to every 2 s while the database is away): nothing is dropped silently, and
 ``backlog`` lets games stop before memory runs away. A backlog is written in transactions of
 at most ``batch_rows`` steps, oldest first; a round's end is committed with its last steps.
+
+A batch the database refuses for its content (a constraint, a value it cannot store) rather than
+for an outage is written again in parts, so that one bad row cannot block every later write: the
+rows it refuses on their own go to ``rejected_file`` (one JSON object a line, with the error) and
+are counted in ``rows_rejected``; the rest are committed.
 """
 
 from __future__ import annotations
 
 import asyncio
 import functools
+import json
 import logging
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+from sqlalchemy import exc as sa_exc
 from sqlalchemy import insert
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
@@ -27,11 +35,21 @@ from server.models import GameEvent, Step
 
 log = logging.getLogger(__name__)
 RoundUpdate = Callable[[Session], None]
+Item = tuple[str, Any]  # ("step" | "event", row) or ("update", fn), in the order a transaction writes them
+SALVAGE_PART = 100  # rows per transaction when a refused batch is written again in parts
+
+
+def is_outage(error: BaseException) -> bool:
+    """The database is away or busy (retry the same rows later), as opposed to refusing their content."""
+    outage = (sa_exc.OperationalError, sa_exc.InterfaceError, sa_exc.DisconnectionError, sa_exc.TimeoutError, OSError)
+    return isinstance(error, outage) or (isinstance(error, sa_exc.DBAPIError) and error.connection_invalidated)
 
 
 class Recorder:
-    def __init__(self, *, db: Database, metrics: Metrics, interval_s: float, batch_rows: int = 5000) -> None:
+    def __init__(self, *, db: Database, metrics: Metrics, interval_s: float, batch_rows: int = 5000,
+                 rejected_file: Path = Path("rejected_rows.jsonl")) -> None:
         self._db = db
+        self.rejected_file = rejected_file
         self._metrics = metrics
         self.interval_s = interval_s
         self.batch_rows = batch_rows
@@ -108,21 +126,15 @@ class Recorder:
                 self._in_flight = len(steps)
                 started = time.perf_counter()
                 try:
-                    await self._db.write(functools.partial(_write, steps=steps, events=events, updates=updates))
-                except Exception as exc:  # the database is down or refuses: keep the rows, retry later
-                    self._steps = steps + self._steps
-                    self._events = events + self._events
-                    self._updates = updates + self._updates
-                    self._metrics.write_failures += 1
-                    if self._failing_since is None:
-                        self._failing_since = time.monotonic()
-                        log.error("the database refused a write (%d steps, %d events kept, retrying): %s",
-                                  len(self._steps), len(self._events), exc)
-                    else:
-                        log.debug("write still failing (%d steps kept): %s", len(self._steps), exc)
-                    return False
+                    left = await self._write_or_salvage(_items(steps, events, updates))
                 finally:
                     self._in_flight = 0
+                if left is not None:  # the database is down or busy: keep the rest, retry later
+                    kept_steps, kept_events, kept_updates = _split(left)
+                    self._steps = kept_steps + self._steps
+                    self._events = kept_events + self._events
+                    self._updates = kept_updates + self._updates
+                    return False
                 self._metrics.wrote(rows=len(steps), seconds=time.perf_counter() - started)
                 if self._failing_since is not None:
                     log.warning("the database is writable again after %.1f s; %d steps still queued",
@@ -131,6 +143,65 @@ class Recorder:
                 if last:
                     return True
                 steps_due -= take
+
+    async def _write_or_salvage(self, items: list[Item]) -> list[Item] | None:
+        """Write ``items`` in one transaction; None when every one is committed or rejected, else (an outage)
+        the ones not written, in order.
+
+        A batch refused for its content is written again in parts of ``SALVAGE_PART``, and a refused part
+        item by item; an item refused on its own is rejected (``_reject``), so the rest still commit.
+        """
+        try:
+            await self._write_items(items)
+            return None
+        except Exception as exc:
+            if is_outage(exc):
+                self._outage(exc, len(items))
+                return items
+            log.error("the database refused a batch of %d rows for its content; writing it in parts: %s",
+                      len(items), exc)
+        parts = [items[i:i + SALVAGE_PART] for i in range(0, len(items), SALVAGE_PART)]
+        for p, part in enumerate(parts):
+            if len(parts) > 1:  # (a batch of one part was refused whole already)
+                try:
+                    await self._write_items(part)
+                    continue  # this part goes through whole
+                except Exception as exc:
+                    if is_outage(exc):
+                        self._outage(exc, len(items))
+                        return [item for later in parts[p:] for item in later]
+            for i, item in enumerate(part):
+                try:
+                    await self._write_items([item])
+                except Exception as exc:
+                    if is_outage(exc):
+                        self._outage(exc, len(items))
+                        return part[i:] + [item for later in parts[p + 1:] for item in later]
+                    self._reject(item, exc)
+        return None
+
+    def _outage(self, error: BaseException, rows: int) -> None:
+        self._metrics.write_failures += 1
+        if self._failing_since is None:
+            self._failing_since = time.monotonic()
+            log.error("the database refused a write (%d rows kept, %d steps queued besides, retrying): %s",
+                      rows, len(self._steps), error)
+        else:
+            log.debug("write still failing (%d steps kept): %s", len(self._steps) + rows, error)
+
+    async def _write_items(self, items: list[Item]) -> None:
+        steps, events, updates = _split(items)
+        await self._db.write(functools.partial(_write, steps=steps, events=events, updates=updates))
+
+    def _reject(self, item: Item, error: BaseException) -> None:
+        kind, row = item
+        self._metrics.rows_rejected += 1
+        if kind == "update":
+            log.error("the database refused a round update %r: %s", row, error)
+            return
+        log.error("the database refused a %s row (kept in %s): %s", kind, self.rejected_file, error)
+        with self.rejected_file.open("a", encoding="utf-8") as f:
+            f.write(json.dumps({"kind": kind, "row": row, "error": str(error)[:2000]}, default=repr) + "\n")
 
     async def flush_until_done(self, *, attempts: int, pause_s: float = 0.5) -> bool:
         for attempt in range(attempts):
@@ -149,6 +220,15 @@ def _insert_steps(dialect: str) -> Any:
     if dialect == "sqlite":
         return sqlite.insert(Step).on_conflict_do_nothing(index_elements=["round_id", "timestep"])
     return insert(Step)
+
+
+def _items(steps: list[dict[str, Any]], events: list[dict[str, Any]], updates: list[RoundUpdate]) -> list[Item]:
+    return [*(("step", r) for r in steps), *(("event", e) for e in events), *(("update", u) for u in updates)]
+
+
+def _split(items: list[Item]) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[RoundUpdate]]:
+    return ([r for k, r in items if k == "step"], [r for k, r in items if k == "event"],
+            [r for k, r in items if k == "update"])
 
 
 def _write(session: Session, *, steps: list[dict[str, Any]], events: list[dict[str, Any]],

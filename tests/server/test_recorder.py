@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 
 import pytest
 from sqlalchemy import func, select
@@ -111,3 +112,88 @@ def test_a_flush_returns_while_games_keep_queueing_steps_and_commits_the_round_e
     assert ended == [5]  # 5 steps due, in batches of 2: the end went with the third batch, not before
     assert recorder.backlog == 3  # the steps queued during those three writes wait for the next flush
     db.close()
+
+
+def _refused_row_scenario(url: str, tmp_path) -> None:
+    db = Database(url=url)
+    migrate.upgrade(db.engine)
+    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
+                                                          agent_algorithm="scripted", human_seat=0, seed=0,
+                                                          tick_ms=150.0, round_steps=3, rules="paper")),
+                                         s.flush(), r.id)[2])
+    metrics = Metrics()
+    rejected = tmp_path / "rejected.jsonl"
+    ended: list[int] = []
+
+    def end_round(session) -> None:
+        ended.append(int(session.scalar(select(func.count()).select_from(Step).where(Step.round_id == round_id))))
+
+    async def scenario() -> tuple[bool, bool]:
+        recorder = Recorder(db=db, metrics=metrics, interval_s=1.0, rejected_file=rejected)
+        for t in range(250):  # more than one salvage part
+            recorder.step(_step(round_id, t))
+            if t == 120:
+                recorder.step(_step(round_id + 99, 0))  # a round that does not exist: a foreign-key violation
+        recorder.event(round_id=round_id, kind="connected")
+        recorder.update(end_round)
+        first = await recorder.flush()
+        recorder.step(_step(round_id, 250))  # later writes are not blocked by it
+        return first, await recorder.flush()
+
+    assert asyncio.run(scenario()) == (True, True)
+    with db.sessions() as session:
+        count = session.scalar(select(func.count()).select_from(Step).where(Step.round_id == round_id))
+    db.close()
+    assert count == 251 and ended == [250]  # every good row, and the round's end after its steps
+    assert metrics.rows_rejected == 1 and metrics.write_failures == 0
+    [line] = rejected.read_text().splitlines()
+    kept = json.loads(line)
+    assert kept["kind"] == "step" and kept["row"]["round_id"] == round_id + 99
+    assert "FOREIGN KEY" in kept["error"].upper()
+
+
+def test_a_row_the_database_refuses_for_its_content_is_set_aside_and_the_rest_commit_on_sqlite(sqlite_url, tmp_path):
+    _refused_row_scenario(sqlite_url, tmp_path)
+
+
+@pytest.mark.postgres
+def test_a_row_the_database_refuses_for_its_content_is_set_aside_and_the_rest_commit_on_postgres(postgres_url,
+                                                                                                 tmp_path):
+    _refused_row_scenario(postgres_url, tmp_path)
+
+
+def test_an_outage_while_a_refused_batch_is_written_in_parts_keeps_the_unwritten_rows_in_order(sqlite_url, tmp_path):
+    from sqlalchemy.exc import OperationalError
+
+    db = Database(url=sqlite_url)
+    migrate.upgrade(db.engine)
+    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
+                                                          agent_algorithm="scripted", human_seat=0, seed=0,
+                                                          tick_ms=150.0, round_steps=3, rules="paper")),
+                                         s.flush(), r.id)[2])
+    metrics = Metrics()
+    recorder = Recorder(db=db, metrics=metrics, interval_s=1.0, rejected_file=tmp_path / "rejected.jsonl")
+    write, calls = db.write, [0]
+
+    async def write_with_an_outage(fn):
+        calls[0] += 1
+        if calls[0] == 3:  # the whole batch, its first part, then the database goes away
+            raise OperationalError("INSERT", {}, Exception("server closed the connection"))
+        return await write(fn)
+
+    db.write = write_with_an_outage  # type: ignore[method-assign]
+
+    async def scenario() -> tuple[bool, int, bool]:
+        for t in range(250):
+            recorder.step(_step(round_id, t))
+        recorder.step(_step(round_id + 99, 0))  # refused for its content, in the last part
+        failed = await recorder.flush()
+        backlog = recorder.backlog
+        return failed, backlog, await recorder.flush()
+
+    assert asyncio.run(scenario()) == (False, 151, True)  # parts 2 and 3 (100 + 50 + the bad one) were kept
+    with db.sessions() as session:
+        timesteps = session.scalars(select(Step.timestep).where(Step.round_id == round_id)
+                                    .order_by(Step.timestep)).all()
+    db.close()
+    assert timesteps == list(range(250)) and metrics.rows_rejected == 1 and metrics.write_failures == 1
