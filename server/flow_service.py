@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import datetime as dt
 import logging
 import secrets
 import threading
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -190,9 +192,7 @@ class StudyService:
         self.games = games
         self.folds = FoldCache(protocol)
         self._settling: set[asyncio.Task[Any]] = set()
-        # One start at a time per participant: two overlapping starts (a second tab, a client retry)
-        # would both pass the flow's check and make two games of one round.
-        self._starting: collections.defaultdict[str, asyncio.Lock] = collections.defaultdict(asyncio.Lock)
+        self._starting: dict[str, tuple[asyncio.Lock, list[int]]] = {}  # token -> (lock, [users])
 
     # -- enrolment ------------------------------------------------------------------------------
 
@@ -319,8 +319,23 @@ class StudyService:
             self._stop_game(stop, "the participant withdrew")
         return view
 
+    @contextlib.asynccontextmanager
+    async def _one_start_at_a_time(self, token: str) -> AsyncIterator[None]:
+        """Two overlapping starts for one participant (a second tab, a client retry) would both pass the
+        flow's check and make two games of one round: the second waits, then is refused by the flow.
+        The lock is dropped when nobody holds or waits for it (links that never exist leave nothing)."""
+        lock, users = self._starting.setdefault(token, (asyncio.Lock(), [0]))
+        users[0] += 1
+        try:
+            async with lock:
+                yield
+        finally:
+            users[0] -= 1
+            if not users[0]:
+                del self._starting[token]
+
     async def start_tutorial(self, token: str) -> dict[str, Any]:
-        async with self._starting[token]:
+        async with self._one_start_at_a_time(token):
             return await self._start_tutorial(token)
 
     async def _start_tutorial(self, token: str) -> dict[str, Any]:
@@ -338,7 +353,7 @@ class StudyService:
         return {"game_id": game.round_id, "ws_path": game.ws_path, "kind": "tutorial", "round": None}
 
     async def start_round(self, token: str, index: int) -> dict[str, Any]:
-        async with self._starting[token]:
+        async with self._one_start_at_a_time(token):
             return await self._start_round(token, index)
 
     async def _start_round(self, token: str, index: int) -> dict[str, Any]:

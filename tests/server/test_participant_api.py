@@ -257,3 +257,26 @@ def test_withdrawing_mid_round_ends_the_game_and_the_session(server):
     state = p.state()
     assert state["stage"] == "withdrawn" and "game" not in state
     assert p.post("rounds/0/start").status_code == 409
+
+
+def test_starts_for_one_link_take_turns_and_its_lock_is_dropped_once_nobody_holds_or_waits_for_it():
+    import asyncio
+    from types import SimpleNamespace
+
+    from server.flow_service import StudyService
+
+    service = SimpleNamespace(_starting={})
+    order: list[str] = []
+
+    async def start(name: str, pause: float) -> None:
+        async with StudyService._one_start_at_a_time(service, "tok"):  # type: ignore[arg-type]
+            order.append(f"{name} in")
+            await asyncio.sleep(pause)
+            order.append(f"{name} out")
+
+    async def scenario() -> dict:
+        await asyncio.gather(start("a", 0.05), start("b", 0.0))
+        return service._starting
+
+    assert asyncio.run(scenario()) == {}  # a flood of made-up links leaves nothing behind
+    assert order == ["a in", "a out", "b in", "b out"]
