@@ -72,7 +72,8 @@ def open_run(config: C, out: Path, resume: bool) -> tuple[C, dict[str, Any] | No
     assert dataclasses.is_dataclass(config) and not isinstance(config, type)
     try:
         check_precision(config.precision)  # type: ignore[attr-defined]
-        run_layout(config)
+        if not resume:  # a resume trains on its saved layout
+            run_layout(config)
     except ValueError as exc:
         raise RunConfigError(str(exc)) from exc
     cls = type(config)
