@@ -129,7 +129,8 @@ class GameEvent(Base):
     """Anything worth keeping that is not a step: protocol errors, dropped key presses, connections."""
 
     __tablename__ = "game_events"
-    __table_args__ = (Index("ix_game_events_round_kind", "round_id", "kind"),)
+    __table_args__ = (Index("ix_game_events_round_kind", "round_id", "kind"),
+                      UniqueConstraint("event_key", name="uq_game_events_event_key"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     round_id: Mapped[int | None] = mapped_column(ForeignKey("rounds.id", ondelete="CASCADE"))
@@ -137,6 +138,9 @@ class GameEvent(Base):
     timestep: Mapped[int | None] = mapped_column(Integer)
     server_time: Mapped[float] = mapped_column(Double)
     detail: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    event_key: Mapped[str | None] = mapped_column(String(32))
+    """Random, drawn when the event is queued: a retried write skips the events it already stored (none
+    on rows from before migration 0003)."""
 
 
 class ParticipantEvent(Base):

@@ -6,6 +6,8 @@ the last interval and a clean end loses nothing. A failed flush keeps everything
 (backing off to every 2 s while the database is away): nothing is dropped silently, and
 ``backlog`` lets games stop before memory runs away. A backlog is written in transactions of
 at most ``batch_rows`` steps, oldest first; a round's end is committed with its last steps.
+Steps (by round and timestep) and events (by a key drawn when queued) are inserted skipping rows
+already stored, so a write retried after a commit whose answer was lost stores nothing twice.
 
 A batch the database refuses for its content (a constraint, a value it cannot store) rather than
 for an outage is written again in parts, so that one bad row cannot block every later write: the
@@ -19,6 +21,7 @@ import asyncio
 import functools
 import json
 import logging
+import secrets
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -77,7 +80,7 @@ class Recorder:
     def event(self, *, round_id: int | None, kind: str, timestep: int | None = None,
               detail: dict[str, Any] | None = None) -> None:
         self._events.append({"round_id": round_id, "kind": kind, "timestep": timestep,
-                             "server_time": time.time(), "detail": detail or {}})
+                             "server_time": time.time(), "detail": detail or {}, "event_key": secrets.token_hex(16)})
 
     def update(self, fn: RoundUpdate) -> None:
         """Run ``fn(session)`` after the rows queued before it, in the same transaction."""
@@ -212,14 +215,14 @@ class Recorder:
         return False
 
 
-def _insert_steps(dialect: str) -> Any:
-    """INSERT for steps that skips rows already there: a retry after a commit whose answer was
-    lost (the connection dropped) must not fail on the primary key forever."""
+def _insert_skipping_stored(dialect: str, model: Any, key: list[str]) -> Any:
+    """INSERT that skips rows already there (by ``key``): a retry after a commit whose answer was lost
+    (the connection dropped) must neither fail on the key forever nor store a row twice."""
     if dialect == "postgresql":
-        return postgresql.insert(Step).on_conflict_do_nothing(index_elements=["round_id", "timestep"])
+        return postgresql.insert(model).on_conflict_do_nothing(index_elements=key)
     if dialect == "sqlite":
-        return sqlite.insert(Step).on_conflict_do_nothing(index_elements=["round_id", "timestep"])
-    return insert(Step)
+        return sqlite.insert(model).on_conflict_do_nothing(index_elements=key)
+    return insert(model)
 
 
 def _items(steps: list[dict[str, Any]], events: list[dict[str, Any]], updates: list[RoundUpdate]) -> list[Item]:
@@ -233,9 +236,10 @@ def _split(items: list[Item]) -> tuple[list[dict[str, Any]], list[dict[str, Any]
 
 def _write(session: Session, *, steps: list[dict[str, Any]], events: list[dict[str, Any]],
            updates: list[RoundUpdate]) -> None:
+    dialect = session.get_bind().dialect.name
     if steps:
-        session.execute(_insert_steps(session.get_bind().dialect.name), steps)
+        session.execute(_insert_skipping_stored(dialect, Step, ["round_id", "timestep"]), steps)
     if events:
-        session.execute(insert(GameEvent), events)
+        session.execute(_insert_skipping_stored(dialect, GameEvent, ["event_key"]), events)
     for fn in updates:
         fn(session)

@@ -12,7 +12,7 @@ from server.db import make_engine
 from server.models import Base
 
 TABLES = {"participants", "rounds", "steps", "game_events", "participant_events", "questionnaire_answers"}
-HEAD = "0002"
+HEAD = "0003"
 
 
 def _upgrade_then_downgrade(url: str) -> None:
@@ -49,3 +49,37 @@ def test_sqlite_databases_are_opened_in_wal_mode(sqlite_url):
             assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
     finally:
         engine.dispose()
+
+
+def _events_keep_across_0003(url: str) -> None:
+    engine = make_engine(url)
+    try:
+        migrate.upgrade(engine, revision="0002")
+        with engine.begin() as conn:
+            for kind in ("connected", "disconnected"):  # events stored before keys existed
+                conn.execute(text("insert into game_events (kind, server_time, detail) values (:k, 1.0, '{}')"),
+                             {"k": kind})
+        migrate.upgrade(engine)
+        with engine.begin() as conn:
+            assert conn.execute(text("select kind, event_key from game_events order by id")).all() == [
+                ("connected", None), ("disconnected", None)]  # several rows without a key are fine
+            conn.execute(text("insert into game_events (kind, server_time, detail, event_key) "
+                              "values ('connected', 2.0, '{}', 'k1')"))
+        with pytest.raises(Exception), engine.begin() as conn:  # noqa: B017 - IntegrityError of either driver
+            conn.execute(text("insert into game_events (kind, server_time, detail, event_key) "
+                              "values ('connected', 3.0, '{}', 'k1')"))
+        migrate.downgrade(engine, revision="0002")
+        with engine.connect() as conn:
+            assert conn.execute(text("select count(*) from game_events")).scalar() == 3
+        assert "event_key" not in {c["name"] for c in inspect(engine).get_columns("game_events")}
+    finally:
+        engine.dispose()
+
+
+def test_migration_0003_keeps_the_events_stored_before_it_on_sqlite(sqlite_url):
+    _events_keep_across_0003(sqlite_url)
+
+
+@pytest.mark.postgres
+def test_migration_0003_keeps_the_events_stored_before_it_on_postgres(postgres_url):
+    _events_keep_across_0003(postgres_url)

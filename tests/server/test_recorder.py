@@ -197,3 +197,51 @@ def test_an_outage_while_a_refused_batch_is_written_in_parts_keeps_the_unwritten
                                     .order_by(Step.timestep)).all()
     db.close()
     assert timesteps == list(range(250)) and metrics.rows_rejected == 1 and metrics.write_failures == 1
+
+
+def _commit_whose_answer_is_lost(url: str) -> tuple[int, int, int]:
+    from sqlalchemy.exc import OperationalError
+
+    from server.models import GameEvent
+
+    db = Database(url=url)
+    migrate.upgrade(db.engine)
+    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
+                                                          agent_algorithm="scripted", human_seat=0, seed=0,
+                                                          tick_ms=150.0, round_steps=3, rules="paper")),
+                                         s.flush(), r.id)[2])
+    metrics = Metrics()
+    recorder = Recorder(db=db, metrics=metrics, interval_s=1.0)
+    write, calls = db.write, [0]
+
+    async def commit_then_lose_the_answer(fn):
+        calls[0] += 1
+        result = await write(fn)
+        if calls[0] == 1:
+            raise OperationalError("COMMIT", {}, Exception("server closed the connection unexpectedly"))
+        return result
+
+    db.write = commit_then_lose_the_answer  # type: ignore[method-assign]
+
+    async def scenario() -> tuple[bool, bool]:
+        for t in range(3):
+            recorder.step(_step(round_id, t))
+        recorder.event(round_id=round_id, kind="connected")
+        recorder.event(round_id=round_id, kind="action_dropped", timestep=1, detail={"seq": 4})
+        return await recorder.flush(), await recorder.flush()  # the retry writes the same rows again
+
+    assert asyncio.run(scenario()) == (False, True)
+    with db.sessions() as session:
+        steps = session.scalar(select(func.count()).select_from(Step).where(Step.round_id == round_id))
+        events = session.scalar(select(func.count()).select_from(GameEvent).where(GameEvent.round_id == round_id))
+    db.close()
+    return int(steps or 0), int(events or 0), metrics.write_failures
+
+
+def test_a_write_retried_after_its_commit_answer_was_lost_stores_each_step_and_event_once_on_sqlite(sqlite_url):
+    assert _commit_whose_answer_is_lost(sqlite_url) == (3, 2, 1)
+
+
+@pytest.mark.postgres
+def test_a_write_retried_after_its_commit_answer_was_lost_stores_each_step_and_event_once_on_postgres(postgres_url):
+    assert _commit_whose_answer_is_lost(postgres_url) == (3, 2, 1)
