@@ -22,13 +22,19 @@ def _step(round_id: int, timestep: int) -> dict:
             "human_received_at": None}
 
 
-def _flush_twice(url: str) -> tuple[int, int]:
+def _database_with_a_round(url: str) -> tuple[Database, int]:
+    """A migrated database holding one round, and the round's id."""
     db = Database(url=url)
     migrate.upgrade(db.engine)
     round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
                                                           agent_algorithm="scripted", human_seat=0, seed=0,
                                                           tick_ms=150.0, round_steps=3, rules="paper")),
                                          s.flush(), r.id)[2])
+    return db, round_id
+
+
+def _flush_twice(url: str) -> tuple[int, int]:
+    db, round_id = _database_with_a_round(url)
     metrics = Metrics()
 
     async def scenario() -> None:
@@ -82,12 +88,7 @@ def test_a_failed_flush_keeps_the_rows_for_the_next_try(sqlite_url):
 def test_a_flush_returns_while_games_keep_queueing_steps_and_commits_the_round_end_after_its_steps(sqlite_url):
     """A step arrives during every write (many games ticking): the flush a round end awaits must still
     return, having committed what was queued before it, the end with its steps."""
-    db = Database(url=sqlite_url)
-    migrate.upgrade(db.engine)
-    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
-                                                          agent_algorithm="scripted", human_seat=0, seed=0,
-                                                          tick_ms=150.0, round_steps=3, rules="paper")),
-                                         s.flush(), r.id)[2])
+    db, round_id = _database_with_a_round(sqlite_url)
     recorder = Recorder(db=db, metrics=Metrics(), interval_s=1.0, batch_rows=2)
     write = db.write
     ticks = iter(range(5, 10_000))
@@ -115,12 +116,7 @@ def test_a_flush_returns_while_games_keep_queueing_steps_and_commits_the_round_e
 
 
 def _refused_row_scenario(url: str, tmp_path) -> None:
-    db = Database(url=url)
-    migrate.upgrade(db.engine)
-    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
-                                                          agent_algorithm="scripted", human_seat=0, seed=0,
-                                                          tick_ms=150.0, round_steps=3, rules="paper")),
-                                         s.flush(), r.id)[2])
+    db, round_id = _database_with_a_round(url)
     metrics = Metrics()
     rejected = tmp_path / "rejected.jsonl"
     ended: list[int] = []
@@ -165,12 +161,7 @@ def test_a_row_the_database_refuses_for_its_content_is_set_aside_and_the_rest_co
 def test_an_outage_while_a_refused_batch_is_written_in_parts_keeps_the_unwritten_rows_in_order(sqlite_url, tmp_path):
     from sqlalchemy.exc import OperationalError
 
-    db = Database(url=sqlite_url)
-    migrate.upgrade(db.engine)
-    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
-                                                          agent_algorithm="scripted", human_seat=0, seed=0,
-                                                          tick_ms=150.0, round_steps=3, rules="paper")),
-                                         s.flush(), r.id)[2])
+    db, round_id = _database_with_a_round(sqlite_url)
     metrics = Metrics()
     recorder = Recorder(db=db, metrics=metrics, interval_s=1.0, rejected_file=tmp_path / "rejected.jsonl")
     write, calls = db.write, [0]
@@ -204,12 +195,7 @@ def _commit_whose_answer_is_lost(url: str) -> tuple[int, int, int]:
 
     from server.models import GameEvent
 
-    db = Database(url=url)
-    migrate.upgrade(db.engine)
-    round_id = db.write_sync(lambda s: (s.add(r := Round(layout="cramped_room", agent_name="stay",
-                                                          agent_algorithm="scripted", human_seat=0, seed=0,
-                                                          tick_ms=150.0, round_steps=3, rules="paper")),
-                                         s.flush(), r.id)[2])
+    db, round_id = _database_with_a_round(url)
     metrics = Metrics()
     recorder = Recorder(db=db, metrics=metrics, interval_s=1.0)
     write, calls = db.write, [0]
