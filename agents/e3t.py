@@ -401,6 +401,7 @@ def train(config: TrainConfig, *, out: Path | str, resume: bool = False, progres
                 result, sparse, shaped = step_with_partner(engine, state, ego_action=action,
                                                            partner_action=partner_action, env_ids=env_ids, seats=seats)
                 state = result.state
+                held[torch.from_numpy(result.done)] = -1  # a random stretch does not run on into the next game
                 timing["engine"] += time.perf_counter() - t2
 
                 buf.obs[t] = ego_obs

@@ -63,6 +63,15 @@ def test_a_holding_partner_repeats_one_random_action_per_stretch_and_keeps_eps_r
     assert changes == pytest.approx(differs / hold, abs=0.01)
 
 
+def test_a_holding_partners_random_stretch_ends_with_its_game(tmp_path):
+    """Rollouts are one game long here, so every game ends as the update does: the saved stretches must
+    all be back on the network, not a random action carried into the next game."""
+    run = tmp_path / "run"
+    train(_tiny_config(random_hold=8.0, eps=0.9, horizon=20, num_envs=16, total_steps=320), out=run, progress=False)
+    held = torch.load(run / "resume.pt", weights_only=True)["held"]
+    assert held.shape == (16,) and (held == -1).all()
+
+
 def test_partner_copy_reads_fresh_random_distributions():
     gen = torch.Generator().manual_seed(0)
     a, b = random_partner_input(4, generator=gen), random_partner_input(4, generator=gen)
