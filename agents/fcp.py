@@ -30,7 +30,12 @@ from agents.baselines import (
     load_plain_net,
     run_train_command,
 )
-from agents.mep import POPULATION_FILE, pool_paths, train_population_stage
+from agents.mep import (
+    POPULATION_FILE,
+    pool_paths,
+    refuse_a_new_length_for_an_unfinished_stage1,
+    train_population_stage,
+)
 from agents.partner_pool import train_against_pool
 from agents.population_loop import POOL_DIR
 from agents.population_loop import STAGE as POPULATION_STAGE
@@ -83,6 +88,8 @@ def train(config: FCPConfig, *, out: Path | str, resume: bool = False, progress:
           max_updates: int | None = None) -> RunResult:
     """Train (or resume) the partner seeds, then the best response, into ``out``."""
     out = Path(out)
+    if not config.partners:
+        refuse_a_new_length_for_an_unfinished_stage1(out, config, resume=resume)
     config, saved = open_run(config, out, resume)
     histories: dict[str, list[dict[str, float]]] = {"population": [], "ego": []}
     if config.partners:

@@ -45,7 +45,7 @@ from agents.population_loop import (
     train_population,
 )
 from agents.population_loop import STAGE as POPULATION_STAGE
-from agents.run_folder import CONFIG_FILE, RESUMABLE_SETTINGS, RunFolderError, open_run
+from agents.run_folder import CONFIG_FILE, RESUMABLE_SETTINGS, RunFolderError, open_run, saved_settings
 
 POPULATION_FILE = "population.json"
 """Written when stage 1 is complete: its wall time and the snapshot files of the pool."""
@@ -163,6 +163,18 @@ def train_population_stage(config: BaselineConfig, *, out: Path, population: int
     return result.done, result.history
 
 
+def refuse_a_new_length_for_an_unfinished_stage1(out: Path, config: BaselineConfig, *, resume: bool) -> None:
+    """Stage 1 places its snapshots at ``--snapshot-fractions`` of its planned length: a resume that changed
+    ``total_steps`` before stage 1 finished would add snapshots at the new places beside the old ones
+    (and a different pool for the ego), so it is refused. Once stage 1 is done the length is free."""
+    if not resume or (out / POPULATION_FILE).is_file():
+        return
+    planned = saved_settings(out, type(config)).get("total_steps")
+    if planned is not None and planned != config.total_steps:
+        raise RunFolderError(f"{out}: stage 1 is unfinished and places its snapshots for --total-steps {planned}; "
+                             f"resume it with that length (it may change once stage 1 is done)")
+
+
 def check_stage1_source(source: Path, config: MEPConfig) -> None:
     """Refuse a ``--stage1-from`` run whose stage 1 is unfinished or was trained with other settings."""
     if not (source / POPULATION_FILE).is_file():
@@ -188,6 +200,7 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
     out = Path(out)
     if stage1_from is not None and not resume:
         check_stage1_source(Path(stage1_from), config)
+    refuse_a_new_length_for_an_unfinished_stage1(out, config, resume=resume)
     config, saved = open_run(config, out, resume)
     if stage1_from is not None and not resume:
         shutil.copytree(Path(stage1_from) / POOL_DIR, out / POOL_DIR)

@@ -126,6 +126,20 @@ def test_resumed_mep_run_equals_an_uninterrupted_one(tmp_path):
     assert again.done and again.checkpoint == resumed.checkpoint and not again.histories["ego"]
 
 
+def test_a_resume_that_changes_the_length_of_an_unfinished_stage_one_is_refused_and_stage_two_may(tmp_path, capsys):
+    """Stage 1's snapshots sit at fractions of its planned length: a new one half-way would add snapshots at
+    the new places beside the old ones, so the pool the ego trains against would be neither plan's."""
+    run = tmp_path / "run"
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=30, num_envs=4, num_steps=20, total_steps=240,
+                       epochs=2, minibatches=2, threads=1, population=2, seed=1, ego_steps=80)
+    train(config, out=run, progress=False, max_updates=1)  # stops inside stage 1
+    assert main([*_tiny_args(run), "--resume", "--steps", "480"]) == 2
+    assert "stage 1 is unfinished and places its snapshots for --total-steps 240" in capsys.readouterr().err
+    assert json.loads((run / "config.json").read_text())["total_steps"] == 240  # nothing was changed
+    assert train(config, out=run, resume=True, progress=False).done
+    assert main([*_tiny_args(run), "--resume", "--steps", "480"]) == 0  # stage 1 done: the length is free
+
+
 def test_ego_steps_set_the_egos_length_and_a_resume_trains_a_finished_ego_on_without_stage_one(tmp_path):
     # Members get 160 steps (2 updates) each; the ego gets 240 from the start, or 80 and then 160 more.
     assert main(_tiny_args(tmp_path / "long", "--ego-steps", "240")) == 0
