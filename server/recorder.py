@@ -129,7 +129,7 @@ class Recorder:
                 self._in_flight = len(steps)
                 started = time.perf_counter()
                 try:
-                    left = await self._write_or_salvage(_items(steps, events, updates))
+                    left = await self._write_or_salvage(steps, events, updates)
                 finally:
                     self._in_flight = 0
                 if left is not None:  # the database is down or busy: keep the rest, retry later
@@ -147,17 +147,20 @@ class Recorder:
                     return True
                 steps_due -= take
 
-    async def _write_or_salvage(self, items: list[Item]) -> list[Item] | None:
-        """Write ``items`` in one transaction; None when every one is committed or rejected, else (an outage)
+    async def _write_or_salvage(self, steps: list[dict[str, Any]], events: list[dict[str, Any]],
+                                updates: list[RoundUpdate]) -> list[Item] | None:
+        """Write the rows in one transaction; None when every one is committed or rejected, else (an outage)
         the ones not written, in order.
 
         A batch refused for its content is written again in parts of ``SALVAGE_PART``, and a refused part
         item by item; an item refused on its own is rejected (``_reject``), so the rest still commit.
         """
+        items: list[Item] = []
         try:
-            await self._write_items(items)
+            await self._db.write(functools.partial(_write, steps=steps, events=events, updates=updates))
             return None
         except Exception as exc:
+            items = _items(steps, events, updates)
             if is_outage(exc):
                 self._outage(exc, len(items))
                 return items
