@@ -157,7 +157,7 @@ class Recorder:
         """
         items: list[Item] = []
         try:
-            await self._db.write(functools.partial(_write, steps=steps, events=events, updates=updates))
+            await self._write_rows(steps, events, updates)
             return None
         except Exception as exc:
             items = _items(steps, events, updates)
@@ -170,7 +170,7 @@ class Recorder:
         for p, part in enumerate(parts):
             if len(parts) > 1:  # (a batch of one part was refused whole already)
                 try:
-                    await self._write_items(part)
+                    await self._write_rows(*_split(part))
                     continue  # this part goes through whole
                 except Exception as exc:
                     if is_outage(exc):
@@ -178,7 +178,7 @@ class Recorder:
                         return [item for later in parts[p:] for item in later]
             for i, item in enumerate(part):
                 try:
-                    await self._write_items([item])
+                    await self._write_rows(*_split([item]))
                 except Exception as exc:
                     if is_outage(exc):
                         self._outage(exc, len(items))
@@ -195,8 +195,8 @@ class Recorder:
         else:
             log.debug("write still failing (%d steps kept): %s", len(self._steps) + rows, error)
 
-    async def _write_items(self, items: list[Item]) -> None:
-        steps, events, updates = _split(items)
+    async def _write_rows(self, steps: list[dict[str, Any]], events: list[dict[str, Any]],
+                          updates: list[RoundUpdate]) -> None:
         await self._db.write(functools.partial(_write, steps=steps, events=events, updates=updates))
 
     def _reject(self, item: Item, error: BaseException) -> None:
