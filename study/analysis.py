@@ -160,11 +160,24 @@ def _participant_counts(participants: pd.DataFrame, completed: pd.DataFrame) -> 
             "withdrawn": int((participants["stage"] == "withdrawn").sum())}
 
 
+def _on_layouts_with_every_agent(frame: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the layouts each participant played with every agent: what ALL_LAYOUTS compares.
+
+    After a dropout or a lost round, a participant's rounds can cover a layout with one agent only;
+    pooling those would compare the agents on different layouts, and layouts differ more than agents.
+    """
+    agents_played = frame.groupby(["layout", "participant_id"])["agent"].transform("nunique")
+    return frame[agents_played == frame["agent"].nunique()]
+
+
 def _participant_means(frame: pd.DataFrame, *, value: str, by: str) -> pd.DataFrame:
-    """participant x agent mean of ``value`` per ``by`` level, plus the ALL_LAYOUTS level over all rows."""
+    """participant x agent mean of ``value`` per ``by`` level, plus (by layout) the ALL_LAYOUTS level:
+    the mean of the participant's layout means over ``_on_layouts_with_every_agent``."""
     per = frame.groupby([by, "participant_id", "agent"])[value].mean().astype(float).reset_index()
     if by == "layout":
-        overall = frame.groupby(["participant_id", "agent"])[value].mean().astype(float).reset_index()
+        paired = _on_layouts_with_every_agent(frame)
+        layout_means = paired.groupby(["layout", "participant_id", "agent"])[value].mean().astype(float)
+        overall = layout_means.groupby(["participant_id", "agent"]).mean().reset_index()
         overall[by] = ALL_LAYOUTS
         per = pd.concat([per, overall], ignore_index=True)
     return per
@@ -183,9 +196,11 @@ def _reward(completed: pd.DataFrame, agents: list[str], layouts: list[str]) -> l
     for layout in [*layouts, ALL_LAYOUTS]:
         for agent in agents:
             cell = means[(means["layout"] == layout) & (means["agent"] == agent)]["score"]
-            rows = completed[completed["agent"] == agent]
-            if layout != ALL_LAYOUTS:
-                rows = rows[rows["layout"] == layout]
+            if layout == ALL_LAYOUTS:
+                rows = _on_layouts_with_every_agent(completed)
+                rows = rows[rows["agent"] == agent]
+            else:
+                rows = completed[(completed["agent"] == agent) & (completed["layout"] == layout)]
             if len(rows):
                 out.append({"layout": layout, "agent": agent, **_describe(cell, len(rows))})
     return out
@@ -365,7 +380,8 @@ def _report(s: dict[str, Any]) -> str:
         f"{_breakdown(r['not_completed_by_status'])}; {r['skipped']} rounds skipped",
         "", "Means and standard errors are over participants (each participant's rounds, or ratings, with one",
         "agent averaged first). Tests are two-sided Wilcoxon signed-rank tests over participants who have",
-        "both agents; \"–\" marks a value that needs more participants or non-zero differences.", "",
+        "both agents; \"–\" marks a value that needs more participants or non-zero differences. \"all layouts\"",
+        "is each participant's mean of their layout means, over the layouts they played with every agent.", "",
         f"## Figure 4(b): reward per agent per layout ({REWARD_FIGURE})", "",
         f"Behind the figure: {p['with_completed_rounds']} participants, {r['completed']} completed rounds.", "",
         "| layout | agent | mean | s.e. | participants | rounds |", "|---|---|---|---|---|---|",

@@ -72,9 +72,39 @@ def test_the_reward_table_equals_a_pandas_computation_over_participants(study):
         assert int(row["participants"]) == values["count"] and int(row["rounds"]) == n_rounds[(layout, agent)]
         assert summary[(layout, agent)]["mean"] == pytest.approx(values["mean"])
         assert summary[(layout, agent)]["se"] == pytest.approx(values["sem"])
-    overall = completed.groupby(["agent", "participant_id"])["score"].mean().groupby("agent").mean()
+    wide = per_participant.unstack("agent").dropna()  # the layouts each participant played with both
+    overall = wide.groupby("participant_id").mean().mean()
     for agent, mean in overall.items():
         assert by_cell[("all layouts", agent)]["mean"] == f"{mean:.2f}"
+
+
+def test_all_layouts_compares_each_participant_on_the_layouts_they_played_with_both_agents(study, tmp_path):
+    """A participant who played one layout with e3t only must not have that layout in e3t's overall mean."""
+    export = tmp_path / "export"
+    shutil.copytree(study["export"], export)
+    rounds = pd.read_csv(export / "rounds.csv")
+    completed = rounds[rounds["status"] == "completed"]
+    first = completed["participant_id"].iloc[0]
+    layout = completed["layout"].iloc[0]
+    lost = (rounds["participant_id"] == first) & (rounds["layout"] == layout) & (rounds["agent"] == "mep")
+    rounds.loc[lost, "status"] = "disconnected"
+    rounds.to_csv(export / "rounds.csv", index=False)
+    kept = rounds[rounds["status"] == "completed"]
+    per_layout = kept.groupby(["participant_id", "layout", "agent"])["score"].mean().unstack("agent")
+    pooled = kept[kept["participant_id"] == first].groupby("agent")["score"].mean()
+    paired = per_layout.loc[first].dropna().mean()
+    assert pooled["e3t"] != pytest.approx(paired["e3t"])  # the lost layout changes the pooled mean
+    means = per_layout.dropna().groupby("participant_id").mean()
+    assert means.loc[first, "e3t"] == pytest.approx(paired["e3t"])
+
+    summary = json.loads(analyse(export, tmp_path / "analysis").summary_path.read_text())
+    overall = {r["agent"]: r for r in summary["reward"] if r["layout"] == "all layouts"}
+    for agent in ("e3t", "mep"):
+        assert overall[agent]["mean"] == pytest.approx(means[agent].mean())
+        assert overall[agent]["rows"] == int(kept[kept["agent"] == agent].merge(
+            per_layout.dropna().reset_index()[["participant_id", "layout"]]).shape[0])
+    test = next(r for r in summary["reward_tests"] if r["layout"] == "all layouts")
+    assert test["participants"] == len(means)
 
 
 def test_the_paired_reward_tests_equal_scipy_wilcoxon_over_participants_means(study):
