@@ -74,6 +74,8 @@ class Table:
                               f"{self.filename})")
         try:
             header = list(pd.read_csv(path, nrows=0).columns)
+        except UnicodeDecodeError as exc:
+            raise ExportError(f"{path}: not UTF-8 text ({exc})") from exc
         except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
             raise ExportError(f"{path}: not a CSV file with a header row ({exc})") from exc
         missing = [c for c in self.names if c not in header]

@@ -230,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dropout-rate", type=float, default=0.0)
     args = parser.parse_args(argv)
     if args.participants < 1 or not (0 <= args.disconnect_rate < 1) or not (0 <= args.dropout_rate <= 1):
-        parser.error("--participants must be >= 1 and the rates in [0, 1)")
+        parser.error("--participants must be >= 1, --disconnect-rate in [0, 1) and --dropout-rate in [0, 1]")
     made = generate_export(out_dir=args.out, protocol=load_protocol(args.protocol), n_participants=args.participants,
                            seed=args.seed, disconnect_rate=args.disconnect_rate, dropout_rate=args.dropout_rate)
     print(f"wrote {', '.join(p.name for p in made.paths)} for {made.n_participants} participants to {made.export_dir}")

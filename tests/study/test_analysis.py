@@ -193,6 +193,23 @@ def test_a_csv_lacking_columns_is_an_error_naming_them(study, tmp_path):
         analyse(export, tmp_path / "out")
 
 
+def test_a_csv_re_saved_with_a_byte_order_mark_reads_as_the_original(study, tmp_path):
+    export = tmp_path / "export"
+    shutil.copytree(study["export"], export)
+    path = export / "rounds.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    summary = json.loads(analyse(export, tmp_path / "out").summary_path.read_text())
+    assert summary["reward"] == study["summary"]["reward"]
+
+
+def test_a_csv_that_is_not_text_is_an_error_naming_the_file(study, tmp_path):
+    export = tmp_path / "export"
+    shutil.copytree(study["export"], export)
+    (export / "rounds.csv").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00binary")
+    with pytest.raises(ExportError, match=r"rounds\.csv: not UTF-8 text"):
+        analyse(export, tmp_path / "out")
+
+
 def test_an_unknown_round_status_is_an_error(study, tmp_path):
     export = tmp_path / "export"
     shutil.copytree(study["export"], export)
