@@ -12,6 +12,7 @@ import io
 import json
 import logging
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -205,33 +206,45 @@ def _chunks(name: str, session: Session, protocol: Protocol) -> Iterator[str]:
         raise KeyError(f"no export {name!r}; exports: {', '.join(EXPORT_ORDER)}")
 
 
-def export_chunks(name: str, sessions: sessionmaker[Session], protocol: Protocol) -> Iterator[str]:
-    """The CSV text of one table, in pieces, read in one session.
+@contextmanager
+def _snapshot(sessions: sessionmaker[Session]) -> Iterator[Session]:
+    """A session that reads the database as it was when it began, on PostgreSQL (REPEATABLE READ).
 
-    On PostgreSQL the session is one REPEATABLE READ snapshot, so a table downloaded while the study runs
-    is as the database was when the download began (READ COMMITTED, the default, would let rounds that
-    start or end during it show up half-way). SQLite's readers see each statement's latest commit.
+    READ COMMITTED, the default, would let rounds that start or end during an export show up half-way.
+    SQLite's readers see each statement's latest commit.
     """
-    if name not in EXPORT_ORDER:
-        raise KeyError(f"no export {name!r}; exports: {', '.join(EXPORT_ORDER)}")
     with sessions() as session:
         if session.get_bind().dialect.name == "postgresql":
             session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
+        yield session
+
+
+def export_chunks(name: str, sessions: sessionmaker[Session], protocol: Protocol) -> Iterator[str]:
+    """The CSV text of one table, in pieces, read in one ``_snapshot``: a table downloaded while the
+    study runs is as the database was when the download began."""
+    if name not in EXPORT_ORDER:
+        raise KeyError(f"no export {name!r}; exports: {', '.join(EXPORT_ORDER)}")
+    with _snapshot(sessions) as session:
         yield from _chunks(name, session, protocol)
 
 
 def write_exports(out_dir: str | Path, sessions: sessionmaker[Session], protocol: Protocol,
                   *, progress: Callable[[Path], None] | None = None) -> list[Path]:
-    """Every table into ``out_dir`` (``e3t-study export``); the same bytes as the admin downloads."""
+    """Every table into ``out_dir`` (``e3t-study export``); the same bytes as the admin downloads.
+
+    All the tables are read in one ``_snapshot``, so on PostgreSQL they agree with each other even
+    while the study runs (no steps of a round that rounds.csv still lists as running).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name in EXPORT_ORDER:
-        path = out / S.TABLES[name].filename
-        with path.open("w", encoding="utf-8", newline="") as f:
-            for chunk in export_chunks(name, sessions, protocol):
-                f.write(chunk)
-        paths.append(path)
-        if progress is not None:
-            progress(path)
+    with _snapshot(sessions) as session:
+        for name in EXPORT_ORDER:
+            path = out / S.TABLES[name].filename
+            with path.open("w", encoding="utf-8", newline="") as f:
+                for chunk in _chunks(name, session, protocol):
+                    f.write(chunk)
+            paths.append(path)
+            if progress is not None:
+                progress(path)
     return paths

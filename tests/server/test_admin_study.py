@@ -238,3 +238,33 @@ def test_an_export_on_postgres_reads_one_snapshot_while_the_study_goes_on(postgr
         assert list(exports.export_chunks("rounds", db.sessions, load_protocol(SHORT_PROTOCOL))) == ["1", "1"]
     finally:
         db.close()
+
+
+@pytest.mark.postgres
+def test_the_export_command_reads_every_table_from_one_snapshot_on_postgres(postgres_url, monkeypatch, tmp_path):
+    from sqlalchemy import func, select
+
+    from server import exports, migrate
+    from server.db import Database
+    from server.models import Round
+
+    db = Database(url=postgres_url)
+    migrate.upgrade(db.engine)
+
+    def add_round() -> None:  # a game starting elsewhere while the export runs
+        db.write_sync(lambda s: s.add(Round(layout="cramped_room", agent_name="stay", agent_algorithm="scripted",
+                                            human_seat=0, seed=0, tick_ms=150.0, round_steps=3, rules="paper")))
+
+    def count_then_add(name, session, protocol):
+        yield str(session.scalar(select(func.count()).select_from(Round)))
+        add_round()
+
+    monkeypatch.setattr(exports, "_chunks", count_then_add)
+    add_round()
+    try:
+        paths = exports.write_exports(tmp_path, db.sessions, load_protocol(SHORT_PROTOCOL))
+        assert [p.read_text() for p in paths] == ["1"] * len(exports.EXPORT_ORDER)
+        with db.sessions() as session:
+            assert session.scalar(select(func.count()).select_from(Round)) == 1 + len(exports.EXPORT_ORDER)
+    finally:
+        db.close()
