@@ -94,7 +94,8 @@ def participant_rows(study: _Study, protocol: Protocol) -> list[dict[str, Any]]:
     rows = []
     for item in study.loaded:
         p = item.participant
-        interrupted = sum(e.kind == EventKind.INTERRUPT_ROUND.value for e in item.events)
+        interrupted = sum(RoundStatus(g.status).final and g.status != RoundStatus.COMPLETED
+                          for g in study.rounds[p.id])  # also the attempt a withdrawal ends
         finished = ""
         if item.position.stage.value in ("done", "withdrawn"):
             finished = iso(item.events[-1].created_at) if item.events else ""

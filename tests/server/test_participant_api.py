@@ -246,7 +246,8 @@ def test_a_round_cut_short_by_a_server_restart_is_replayed_after_it(sqlite_url):
 
 def test_withdrawing_mid_round_ends_the_game_and_the_session(server):
     base, _ = server
-    p = Participant(base, enrol(base)[0]["token"])
+    [enrolled] = enrol(base)
+    p = Participant(base, enrolled["token"])
     _to_rounds(base, p)
     ticket = p.post("rounds/0/start").json()
     assert p.post("withdraw").json()["stage"] == "withdrawn"
@@ -257,6 +258,9 @@ def test_withdrawing_mid_round_ends_the_game_and_the_session(server):
     state = p.state()
     assert state["stage"] == "withdrawn" and "game" not in state
     assert p.post("rounds/0/start").status_code == 409
+    exported = httpx.get(f"{base}/api/admin/exports/participants.csv", auth=ADMIN, timeout=60)
+    row = pd.read_csv(io.StringIO(exported.text)).set_index("participant_index").loc[enrolled["index"]]
+    assert row["stage"] == "withdrawn" and row["rounds_completed"] == 0 and row["rounds_interrupted"] == 1
 
 
 def test_starts_for_one_link_take_turns_and_its_lock_is_dropped_once_nobody_holds_or_waits_for_it():
