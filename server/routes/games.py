@@ -38,8 +38,8 @@ CLOSE_FLOOD = 4429  # the client kept sending faster than the rate limit (server
 GameId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
-def _public(game: GameSession) -> GamePublic:
-    return GamePublic(id=game.round_id, ws_path=game.ws_path, layout=game.layout.name,
+def _public(game: GameSession, *, ws_path: str | None = None) -> GamePublic:
+    return GamePublic(id=game.round_id, ws_path=game.ws_path if ws_path is None else ws_path, layout=game.layout.name,
                       human_seat=game.human_seat, tick_ms=game.tick_s * 1000.0, round_steps=game.round_steps,
                       status=game.status.value, steps_played=game.timestep, score=game.score)
 
@@ -64,8 +64,8 @@ async def create_game(body: GameCreate, games: GamesDep, _: GameCreatorDep) -> G
 @router.get("/api/games/{game_id}")
 def read_game(game_id: GameId, games: GamesDep, session: SessionDep) -> GamePublic:
     live = games.get(game_id)
-    if live is not None:
-        return _public(live)
+    if live is not None:  # anyone may read this: the ticket goes only to whoever created the game
+        return _public(live, ws_path=f"/ws/games/{game_id}")
     row = session.get(Round, game_id)
     if row is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no game {game_id}")

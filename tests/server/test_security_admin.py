@@ -107,3 +107,14 @@ def test_the_throttle_lets_an_address_try_again_once_its_oldest_failure_leaves_t
     throttle.failed("10.0.0.1")
     throttle.succeeded("10.0.0.1")  # the researcher got it right: the count starts again
     assert throttle.retry_after("10.0.0.1") == 0.0 and throttle._recent("10.0.0.1") == []
+
+
+def test_reading_a_participants_live_game_does_not_hand_out_its_ticket(client):
+    token = client.post("/api/admin/participants", json={"count": 1}, auth=ADMIN).json()["participants"][0]["token"]
+    assert client.post(f"/api/participant/{token}/consent", json={"agree": True}).status_code == 200
+    ticket = client.post(f"/api/participant/{token}/tutorial/start", json={}).json()
+    read = client.get(f"/api/games/{ticket['game_id']}")  # anyone may read a game's status, without a login
+    assert read.status_code == 200 and read.json()["status"] == "created"
+    assert "ticket" not in read.json()["ws_path"]
+    with client.websocket_connect(read.json()["ws_path"]) as intruder:
+        assert json.loads(intruder.receive_text())["code"] == "not_running"
