@@ -85,9 +85,10 @@ def parse_client_message(text: str | bytes, *, max_bytes: int) -> ReadyMessage |
     kind = data.get("type")
     if kind not in CLIENT_TYPES:
         raise ProtocolError("unknown_type", f"unknown message type {kind!r}; known: {', '.join(CLIENT_TYPES)}")
-    if data.get("version") != PROTOCOL_VERSION:
+    version = data.get("version")
+    if type(version) is not int or version != PROTOCOL_VERSION:  # strict, like the fields: true and 1.0 are not 1
         raise ProtocolError("unsupported_version",
-                            f"version {data.get('version')!r} is not supported; this server speaks "
+                            f"version {version!r} is not supported; this server speaks "
                             f"{PROTOCOL_VERSION}")
     try:
         return _client_adapter.validate_python(data)

@@ -40,6 +40,8 @@ def test_unknown_extra_fields_are_ignored_for_forward_compatibility():
     ("42", "not_an_object"),
     (json.dumps({"version": 1}), "unknown_type"),
     (json.dumps({"type": "ready"}), "unsupported_version"),
+    (json.dumps({"type": "ready", "version": True}), "unsupported_version"),  # strict: true is not 1
+    (json.dumps({"type": "ready", "version": 1.0}), "unsupported_version"),  # nor is 1.0
     (json.dumps({"type": "action", "version": 1, "seq": 1, "action": 6, "client_time": 0}), "invalid"),
     (json.dumps({"type": "action", "version": 1, "seq": 1, "action": -1, "client_time": 0}), "invalid"),
     (json.dumps({"type": "action", "version": 1, "seq": 1, "action": "3", "client_time": 0}), "invalid"),
