@@ -212,20 +212,31 @@ def test_participants_of_another_protocol_in_the_database_are_counted_not_fatal_
     assert len(S.ROUNDS.read(out)) == 2 and len(S.STEPS.read(out)) == len(S.HUMAN_AI_TRIALS.read(out)) == 2 * 20
 
 
-@pytest.mark.postgres
-def test_an_export_on_postgres_reads_one_snapshot_while_the_study_goes_on(postgres_url, monkeypatch):
-    from sqlalchemy import func, select
-
-    from server import exports, migrate
+def _postgres_study(postgres_url):
+    """A migrated database on PostgreSQL and a function that starts a round in it from another session,
+    as a game starting elsewhere while an export runs."""
+    from server import migrate
     from server.db import Database
     from server.models import Round
 
     db = Database(url=postgres_url)
     migrate.upgrade(db.engine)
 
-    def add_round() -> None:  # a game starting elsewhere while the download runs
+    def add_round() -> None:
         db.write_sync(lambda s: s.add(Round(layout="cramped_room", agent_name="stay", agent_algorithm="scripted",
                                             human_seat=0, seed=0, tick_ms=150.0, round_steps=3, rules="paper")))
+
+    return db, add_round
+
+
+@pytest.mark.postgres
+def test_an_export_on_postgres_reads_one_snapshot_while_the_study_goes_on(postgres_url, monkeypatch):
+    from sqlalchemy import func, select
+
+    from server import exports
+    from server.models import Round
+
+    db, add_round = _postgres_study(postgres_url)
 
     def count_twice(name, session, protocol):
         yield str(session.scalar(select(func.count()).select_from(Round)))
@@ -244,16 +255,10 @@ def test_an_export_on_postgres_reads_one_snapshot_while_the_study_goes_on(postgr
 def test_the_export_command_reads_every_table_from_one_snapshot_on_postgres(postgres_url, monkeypatch, tmp_path):
     from sqlalchemy import func, select
 
-    from server import exports, migrate
-    from server.db import Database
+    from server import exports
     from server.models import Round
 
-    db = Database(url=postgres_url)
-    migrate.upgrade(db.engine)
-
-    def add_round() -> None:  # a game starting elsewhere while the export runs
-        db.write_sync(lambda s: s.add(Round(layout="cramped_room", agent_name="stay", agent_algorithm="scripted",
-                                            human_seat=0, seed=0, tick_ms=150.0, round_steps=3, rules="paper")))
+    db, add_round = _postgres_study(postgres_url)
 
     def count_then_add(name, session, protocol):
         yield str(session.scalar(select(func.count()).select_from(Round)))
