@@ -112,7 +112,8 @@ def train(config: FCPConfig, *, out: Path | str, resume: bool = False, progress:
     partners = [load_plain_net(p, layout=config.layout) for p in partner_files]
     result = train_against_pool(config, out=out, partners=partners, alpha=config.alpha,
                                 return_window=config.return_window, saved=saved, progress=progress,
-                                max_updates=max_updates, earlier_wall_s=earlier)
+                                max_updates=max_updates, earlier_wall_s=earlier,
+                                partner_names=[str(p) for p in partner_files])
     histories["ego"] = result.history
     return RunResult(checkpoint=result.checkpoint, metrics=result.metrics, histories=histories, done=result.done)
 

@@ -222,10 +222,12 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
                 return RunResult(checkpoint=None, metrics=histories["population"][-1], histories=histories, done=False)
     earlier = json.loads((out / POPULATION_FILE).read_text())["wall_s"]
     restore_initial_snapshots(out, config, pool_paths(out), config.population)  # archives leave them out
-    partners = [load_plain_net(p, layout=config.layout) for p in ego_pool(out, config)]
+    pool = ego_pool(out, config)
+    partners = [load_plain_net(p, layout=config.layout) for p in pool]
     result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
                                 alpha=config.alpha, return_window=config.return_window, saved=saved,
-                                progress=progress, max_updates=max_updates, earlier_wall_s=earlier)
+                                progress=progress, max_updates=max_updates, earlier_wall_s=earlier,
+                                partner_names=[p.stem for p in pool])
     histories["ego"] = result.history
     return RunResult(checkpoint=result.checkpoint, metrics=result.metrics, histories=histories, done=result.done)
 

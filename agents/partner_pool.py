@@ -11,11 +11,16 @@ environments it plays in.
 
 Run state lives in ``resume.pt`` under ``stage = "ego"``; the run folder gets ``metrics.csv``,
 ``checkpoint.safetensors`` (latest ego) and, when complete, ``final.safetensors``.
+
+Halfway through its steps the ego warns about every partner its last ``return_window`` games with
+all returned 0: MEP's one failed shipped ego (coordination_ring seed 1) was the only one of eight
+with such a partner by then, and never scored with it afterwards (docs/results/mep_ego_collapse.md).
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -76,6 +81,11 @@ class PartnerReturns:
     def probs(self, alpha: float) -> np.ndarray:
         return prioritized_probs(self.means(), alpha=alpha)
 
+    def scoreless(self) -> np.ndarray:
+        """The partners whose last ``window`` games all returned 0 (a partner with fewer games is not one)."""
+        full = self.count >= self.returns.shape[1]
+        return torch.nonzero(full & (self.returns == 0).all(dim=1)).flatten().numpy()
+
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {"returns": self.returns.clone(), "count": self.count.clone()}
 
@@ -94,12 +104,25 @@ class EgoResult:
     done: bool
 
 
+def scoreless_warning(scoreless: Sequence[int], *, names: Sequence[str], window: int, step: int,
+                      total: int) -> str | None:
+    """The halfway warning's text, or None when every partner has scored lately."""
+    if not len(scoreless):
+        return None
+    listed = ", ".join(names[i] for i in scoreless)
+    return (f"warning: the ego is at {step:,} of {total:,} steps and its last {window} games with "
+            f"{len(scoreless)} of {len(names)} pool partners all returned 0 ({listed}); MEP's one failed "
+            f"shipped ego looked like this and never recovered (docs/results/mep_ego_collapse.md)")
+
+
 def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[PolicyNet], alpha: float,
                        total_steps: int | None = None, return_window: int = 20, saved: dict[str, Any] | None = None,
                        progress: bool = True, max_updates: int | None = None,
-                       earlier_wall_s: float = 0.0) -> EgoResult:
+                       earlier_wall_s: float = 0.0, partner_names: Sequence[str] | None = None) -> EgoResult:
     """Train (or continue, from ``saved``) the ego for ``total_steps`` (default ``config.total_steps``)
     against ``partners``; a finished ego given more steps trains on from its saved state.
+
+    ``partner_names`` (default: "partner i") name the partners in the halfway warning.
 
     ``earlier_wall_s`` (the training time of the stage that produced the pool) is added to the final
     checkpoint's ``wall_hours``, so that it reports the method's whole cost.
@@ -115,6 +138,10 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     encoder = LosslessEncoder(engine)
     n, t_len = config.num_envs, config.num_steps
     num_updates = max(1, math.ceil((total_steps or config.total_steps) / config.batch_size))
+    halfway = math.ceil(num_updates / 2)
+    names = list(partner_names) if partner_names is not None else [f"partner {i}" for i in range(len(partners))]
+    if len(names) != len(partners):
+        raise ValueError(f"{len(names)} partner names for {len(partners)} partners")
     env_ids = np.arange(n)
     seats = env_ids % 2  # the ego's player index in each environment: both seats are trained
 
@@ -249,6 +276,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
             "pool/worst_partner_return": float(means.min()) if np.isfinite(means).all() else math.nan,
             "pool/best_partner_return": float(means.max()) if np.isfinite(means).any() else math.nan,
             "pool/max_partner_prob": float(probs.max()),
+            "pool/scoreless_partners": float(len(tracker.scoreless())),
             **{name: stats[key] for key, name in LOSS_NAMES.items()},
             **{f"time/{key}": val for key, val in timing.items()}, "time/update": elapsed,
         }
@@ -257,6 +285,11 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
         if bar is not None:
             bar.update(config.batch_size)
             bar.set_postfix_str(f"{metrics['charts/steps_per_s']:.0f} st/s ret {metrics['charts/sparse_return']:.1f}")
+        if update == halfway:
+            warning = scoreless_warning(tracker.scoreless(), names=names, window=return_window,
+                                        step=update * config.batch_size, total=num_updates * config.batch_size)
+            if warning is not None:
+                (bar.write if bar is not None else print)(warning, file=sys.stderr)
         if now - last_save >= 60.0 * config.checkpoint_minutes:
             save()
             write_plain_checkpoint(out / CHECKPOINT_FILE, config=config, net=net, steps=update * config.batch_size,

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -81,6 +82,29 @@ def test_stage_two_ranks_a_partner_not_played_yet_as_the_worst():
     assert returns.probs(3.0) == pytest.approx(np.array([27, 8, 1, 64]) / 100)
 
 
+def test_a_partner_is_scoreless_once_its_whole_window_of_games_returned_zero():
+    returns = PartnerReturns(3, window=2)
+    returns.add(0, 0.0)
+    assert returns.scoreless().tolist() == []  # one game is not a full window
+    for partner, value in ((0, 0.0), (1, 0.0), (1, 20.0), (2, 20.0), (2, 0.0)):
+        returns.add(partner, value)
+    assert returns.scoreless().tolist() == [0]
+    for _ in range(2):  # partner 2's window rolls over to two zeros; partner 0 scores once
+        returns.add(2, 0.0)
+    returns.add(0, 20.0)
+    assert returns.scoreless().tolist() == [2]
+
+
+def test_the_halfway_warning_names_the_scoreless_partners_and_is_silent_without_one():
+    from agents.partner_pool import scoreless_warning
+
+    text = scoreless_warning([1], names=["member0_u00001", "member1_u00001"], window=20, step=5_004_000,
+                             total=10_008_000)
+    assert "5,004,000 of 10,008,000" in text and "1 of 2 pool partners" in text and "member1_u00001" in text
+    assert "member0_u00001" not in text
+    assert scoreless_warning([], names=["a"], window=20, step=1, total=2) is None
+
+
 def _tiny_args(out, *extra):
     return ["train", "mep", "--layout", "tiny", "--layout-grid", TINY_GRID, "--horizon", "30", "--num-envs", "4",
             "--num-steps", "20", "--steps", "160", "--epochs", "2", "--minibatches", "2", "--threads", "1",
@@ -107,6 +131,17 @@ def test_tiny_mep_run_trains_both_stages_into_a_policy_that_plays(tmp_path):
         state, last = engine.step(state, joint).state, int(joint[0, 0])
     for member in (run / "pool").iterdir():  # the pool's snapshots are policies too
         assert agents.load_policy(member).info.algorithm == "mep"
+
+
+def test_an_ego_that_cannot_score_is_warned_about_halfway_through_with_its_pool_partners_named(tmp_path, capsys):
+    # A 10-step game cannot finish a soup (it cooks for 20), so every partner's games all return 0.
+    args = _tiny_args(tmp_path / "run", "--horizon", "10", "--return-window", "2")
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning: the ego is at 80 of 160 steps") == 1  # at the first of 2 updates, once
+    assert re.search(r"pool partners all returned 0 \(member\d_u\d{5}", err)  # the snapshots' names
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
+    assert [r["pool/scoreless_partners"] > 0 for r in rows] == [True, True]
 
 
 def test_resumed_mep_run_equals_an_uninterrupted_one(tmp_path):
