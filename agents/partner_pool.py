@@ -81,10 +81,10 @@ class PartnerReturns:
     def probs(self, alpha: float) -> np.ndarray:
         return prioritized_probs(self.means(), alpha=alpha)
 
-    def scoreless(self) -> np.ndarray:
+    def scoreless(self) -> list[int]:
         """The partners whose last ``window`` games all returned 0 (a partner with fewer games is not one)."""
         full = self.count >= self.returns.shape[1]
-        return torch.nonzero(full & (self.returns == 0).all(dim=1)).flatten().numpy()
+        return torch.nonzero(full & (self.returns == 0).all(dim=1)).flatten().tolist()
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {"returns": self.returns.clone(), "count": self.count.clone()}
@@ -107,7 +107,7 @@ class EgoResult:
 def scoreless_warning(scoreless: Sequence[int], *, names: Sequence[str], window: int, step: int,
                       total: int) -> str | None:
     """The halfway warning's text, or None when every partner has scored lately."""
-    if not len(scoreless):
+    if not scoreless:
         return None
     listed = ", ".join(names[i] for i in scoreless)
     return (f"warning: the ego is at {step:,} of {total:,} steps and its last {window} games with "

@@ -85,14 +85,14 @@ def test_stage_two_ranks_a_partner_not_played_yet_as_the_worst():
 def test_a_partner_is_scoreless_once_its_whole_window_of_games_returned_zero():
     returns = PartnerReturns(3, window=2)
     returns.add(0, 0.0)
-    assert returns.scoreless().tolist() == []  # one game is not a full window
+    assert returns.scoreless() == []  # one game is not a full window
     for partner, value in ((0, 0.0), (1, 0.0), (1, 20.0), (2, 20.0), (2, 0.0)):
         returns.add(partner, value)
-    assert returns.scoreless().tolist() == [0]
+    assert returns.scoreless() == [0]
     for _ in range(2):  # partner 2's window rolls over to two zeros; partner 0 scores once
         returns.add(2, 0.0)
     returns.add(0, 20.0)
-    assert returns.scoreless().tolist() == [2]
+    assert returns.scoreless() == [2]
 
 
 def test_the_halfway_warning_names_the_scoreless_partners_and_is_silent_without_one():
