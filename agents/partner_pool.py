@@ -265,6 +265,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
         elapsed = now - t_update
         means = tracker.means()
         probs = tracker.probs(alpha)
+        scoreless = tracker.scoreless()
         metrics = {
             "step": float(update * config.batch_size), "update": float(update), "wall_s": wall_before + now - start,
             "charts/steps_per_s": config.batch_size / elapsed,
@@ -276,7 +277,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
             "pool/worst_partner_return": float(means.min()) if np.isfinite(means).all() else math.nan,
             "pool/best_partner_return": float(means.max()) if np.isfinite(means).any() else math.nan,
             "pool/max_partner_prob": float(probs.max()),
-            "pool/scoreless_partners": float(len(tracker.scoreless())),
+            "pool/scoreless_partners": float(len(scoreless)),
             **{name: stats[key] for key, name in LOSS_NAMES.items()},
             **{f"time/{key}": val for key, val in timing.items()}, "time/update": elapsed,
         }
@@ -286,7 +287,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
             bar.update(config.batch_size)
             bar.set_postfix_str(f"{metrics['charts/steps_per_s']:.0f} st/s ret {metrics['charts/sparse_return']:.1f}")
         if update == halfway:
-            warning = scoreless_warning(tracker.scoreless(), names=names, window=return_window,
+            warning = scoreless_warning(scoreless, names=names, window=return_window,
                                         step=update * config.batch_size, total=num_updates * config.batch_size)
             if warning is not None:
                 (bar.write if bar is not None else print)(warning, file=sys.stderr)
