@@ -50,7 +50,8 @@ from agents.run_folder import CONFIG_FILE, RESUMABLE_SETTINGS, RunFolderError, o
 POPULATION_FILE = "population.json"
 """Written when stage 1 is complete: its wall time and the snapshot files of the pool."""
 STAGE1_FILES = (POPULATION_FILE, "population_metrics.csv")
-STAGE2_SETTINGS = ("alpha", "return_window", "pool_initial_weights", "pool_min_return", "ego_steps")
+STAGE2_SETTINGS = ("alpha", "return_window", "pool_initial_weights", "pool_min_return", "ego_steps", "ego_seed",
+                   "ego_shaping_horizon")
 """What a run started from another run's stage 1 may set differently (with the machine settings)."""
 
 
@@ -114,9 +115,28 @@ class MEPConfig(BaselineConfig):
     coordination_ring its score with H_proxy went from 59.2 at 5e6 to 78.0 at 1e7
     (docs/results/mep_ego_steps.md), and the shipped sweep gives it 1e7."""
 
+    ego_seed: int = -1
+    """Stage 2: the ego's seed (-1 = ``seed``, the population's).
+
+    With ``--stage1-from`` it trains other egos on one finished population, which tells an ego that
+    failed by chance from a pool it cannot learn with (docs/results/mep_ego_collapse.md)."""
+    ego_shaping_horizon: int = -1
+    """Stage 2: steps over which the ego's shaped reward is annealed to 0 (-1 = ``shaping_horizon``).
+
+    The one failed shipped ego had not yet scored with its hardest partner when its shaping ended at
+    2.5e6 steps, and never did (docs/results/mep_ego_collapse.md)."""
+
     @property
     def stage2_steps(self) -> int:
         return self.ego_steps or self.total_steps
+
+    @property
+    def stage2_seed(self) -> int:
+        return self.seed if self.ego_seed < 0 else self.ego_seed
+
+    @property
+    def stage2_shaping_horizon(self) -> int:
+        return self.shaping_horizon if self.ego_shaping_horizon < 0 else self.ego_shaping_horizon
 
 
 def pool_paths(out: Path) -> list[Path]:
@@ -227,7 +247,8 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
     result = train_against_pool(config, out=out, partners=partners, total_steps=config.stage2_steps,
                                 alpha=config.alpha, return_window=config.return_window, saved=saved,
                                 progress=progress, max_updates=max_updates, earlier_wall_s=earlier,
-                                partner_names=[p.stem for p in pool])
+                                partner_names=[p.stem for p in pool], seed=config.stage2_seed,
+                                shaping_horizon=config.stage2_shaping_horizon)
     histories["ego"] = result.history
     return RunResult(checkpoint=result.checkpoint, metrics=result.metrics, histories=histories, done=result.done)
 

@@ -118,11 +118,13 @@ def scoreless_warning(scoreless: Sequence[int], *, names: Sequence[str], window:
 def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[PolicyNet], alpha: float,
                        total_steps: int | None = None, return_window: int = 20, saved: dict[str, Any] | None = None,
                        progress: bool = True, max_updates: int | None = None,
-                       earlier_wall_s: float = 0.0, partner_names: Sequence[str] | None = None) -> EgoResult:
+                       earlier_wall_s: float = 0.0, partner_names: Sequence[str] | None = None,
+                       seed: int | None = None, shaping_horizon: int | None = None) -> EgoResult:
     """Train (or continue, from ``saved``) the ego for ``total_steps`` (default ``config.total_steps``)
     against ``partners``; a finished ego given more steps trains on from its saved state.
 
-    ``partner_names`` (default: "partner i") name the partners in the halfway warning.
+    ``partner_names`` (default: "partner i") name the partners in the halfway warning. ``seed`` and
+    ``shaping_horizon`` (default: the config's) let MEP vary its ego without changing its stage 1.
 
     ``earlier_wall_s`` (the training time of the stage that produced the pool) is added to the final
     checkpoint's ``wall_hours``, so that it reports the method's whole cost.
@@ -146,7 +148,9 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     seats = env_ids % 2  # the ego's player index in each environment: both seats are trained
 
     # The ego's generator is offset from the population's so that it does not replay its draws.
-    generator = seed_everything(config.seed + 1_000_003)
+    seed = config.seed if seed is None else seed
+    shaping_horizon = config.shaping_horizon if shaping_horizon is None else shaping_horizon
+    generator = seed_everything(seed + 1_000_003)
     net = PolicyNet(plain_network_config(config, layout))
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, eps=config.adam_eps)
     hypers = initial_hypers(config)
@@ -181,7 +185,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     last_save = start
     history: list[dict[str, float]] = []
     bar = (progress_bar(total=num_updates * config.batch_size, initial=update * config.batch_size,
-                        desc=f"{config.algorithm} ego {config.layout} s{config.seed}") if progress else None)
+                        desc=f"{config.algorithm} ego {config.layout} s{seed}") if progress else None)
 
     def save() -> None:
         save_resume(out, {
@@ -200,7 +204,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
            and not stop.requested):
         t_update = time.perf_counter()
         timing = dict.fromkeys(TIMING_PARTS, 0.0)
-        shaping = linear_schedule(update * config.batch_size, start=1.0, end=0.0, horizon=config.shaping_horizon)
+        shaping = linear_schedule(update * config.batch_size, start=1.0, end=0.0, horizon=shaping_horizon)
         finished_sparse: list[float] = []
         finished_shaped: list[float] = []
 

@@ -351,3 +351,22 @@ def test_a_run_from_another_runs_stage_one_trains_only_the_ego_and_refuses_other
     assert main(_tiny_args(tmp_path / "bad", "--stage1-from", str(source), "--entropy-coef", "0.5")) == 2
     assert "entropy_coef 0.01 (this run: 0.5)" in capsys.readouterr().err and not (tmp_path / "bad").exists()
     assert main(_tiny_args(tmp_path / "none", "--stage1-from", str(tmp_path / "other" / "pool"))) == 2
+
+
+def test_an_ego_seed_and_shaping_horizon_vary_the_ego_on_another_runs_stage_one(tmp_path):
+    source = tmp_path / "source"
+    assert main(_tiny_args(source)) == 0
+    runs = {name: tmp_path / name for name in ("seed5", "seed6", "horizon")}
+    assert main(_tiny_args(runs["seed5"], "--stage1-from", str(source), "--ego-seed", "5")) == 0
+    assert main(_tiny_args(runs["seed6"], "--stage1-from", str(source), "--ego-seed", "6")) == 0
+    assert main(_tiny_args(runs["horizon"], "--stage1-from", str(source), "--ego-shaping-horizon", "160")) == 0
+    ego = {name: load_file(str(run / "final.safetensors")) for name, run in {"source": source, **runs}.items()}
+    for key in ego["source"]:  # the population's seed is the default ego seed
+        torch.testing.assert_close(ego["seed5"][key], ego["source"][key])
+    assert any(not torch.equal(ego["seed6"][key], ego["source"][key]) for key in ego["source"])
+    # 2 updates of 80 steps: the weight at the first is 1, at the second 1 - 80 / horizon
+    weights = {name: [r["charts/shaping_weight"] for r in read_metrics(run / "metrics.csv")]
+               for name, run in {"source": source, "horizon": runs["horizon"]}.items()}
+    assert weights["horizon"] == [1.0, 0.5]
+    assert weights["source"] == [1.0, pytest.approx(1 - 80 / 2_500_000)]
+    assert json.loads((runs["horizon"] / "config.json").read_text())["ego_shaping_horizon"] == 160
