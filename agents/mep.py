@@ -23,6 +23,10 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import tarfile
+import tempfile
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, fields
 from functools import partial
 from pathlib import Path
@@ -195,6 +199,27 @@ def refuse_a_new_length_for_an_unfinished_stage1(out: Path, config: BaselineConf
                              f"resume it with that length (it may change once stage 1 is done)")
 
 
+@contextmanager
+def stage1_source(path: Path) -> Iterator[Path]:
+    """The run folder ``--stage1-from`` names: the folder itself, or the one run folder inside a run_state
+    archive (``agents/checkpoints/run_state/*.tar.gz``), unpacked into a temporary folder for the copy."""
+    if path.is_dir():
+        yield path
+        return
+    if not path.is_file():
+        raise RunFolderError(f"--stage1-from {path}: no such run folder or run archive")
+    with tempfile.TemporaryDirectory(prefix="stage1-") as tmp:
+        try:
+            with tarfile.open(path) as archive:
+                archive.extractall(tmp, filter="data")
+        except (tarfile.TarError, OSError, EOFError) as exc:
+            raise RunFolderError(f"{path}: cannot unpack the run archive ({exc})") from exc
+        folders = [p for p in Path(tmp).iterdir() if p.is_dir()]
+        if len(folders) != 1:
+            raise RunFolderError(f"{path}: a run archive holds one run folder, this one holds {len(folders)}")
+        yield folders[0]
+
+
 def check_stage1_source(source: Path, config: MEPConfig) -> None:
     """Refuse a ``--stage1-from`` run whose stage 1 is unfinished or was trained with other settings."""
     if not (source / POPULATION_FILE).is_file():
@@ -214,18 +239,21 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
     this call (population updates count once each), leaving a resumable run.
 
     ``stage1_from`` starts a new run from another run's finished stage 1 (its pool, population
-    file and curves are copied), to train an ego with other stage-2 settings without the hours of
-    stage 1 again; every stage-1 setting must be the same.
+    file and curves are copied; a run folder or a run_state archive of one), to train an ego with
+    other stage-2 settings without the hours of stage 1 again; every stage-1 setting must be the same.
     """
     out = Path(out)
-    if stage1_from is not None and not resume:
-        check_stage1_source(Path(stage1_from), config)
-    refuse_a_new_length_for_an_unfinished_stage1(out, config, resume=resume)
-    config, saved = open_run(config, out, resume)
-    if stage1_from is not None and not resume:
-        shutil.copytree(Path(stage1_from) / POOL_DIR, out / POOL_DIR)
-        for name in STAGE1_FILES:
-            shutil.copy2(Path(stage1_from) / name, out / name)
+    with ExitStack() as stack:
+        source = (stack.enter_context(stage1_source(Path(stage1_from)))
+                  if stage1_from is not None and not resume else None)
+        if source is not None:
+            check_stage1_source(source, config)
+        refuse_a_new_length_for_an_unfinished_stage1(out, config, resume=resume)
+        config, saved = open_run(config, out, resume)
+        if source is not None:
+            shutil.copytree(source / POOL_DIR, out / POOL_DIR)
+            for name in STAGE1_FILES:
+                shutil.copy2(source / name, out / name)
     histories: dict[str, list[dict[str, float]]] = {"population": [], "ego": []}
     copied = saved is None and (out / POPULATION_FILE).is_file()  # stage 1 from another run
     if not copied and (saved is None or saved["stage"] == POPULATION_STAGE):
@@ -257,7 +285,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser, MEPConfig)
     parser.add_argument("--stage1-from", type=Path, default=None, metavar="RUN",
                         help="start from RUN's finished stage 1 (copied; its stage-1 settings must be these) and "
-                             "train only the ego, e.g. with other --pool-* settings")
+                             "train only the ego, e.g. with other --pool-* settings; RUN is a run folder or an "
+                             "archive of one (agents/checkpoints/run_state/*.tar.gz); ignored with --resume")
 
 
 def run_train(args: argparse.Namespace) -> int:

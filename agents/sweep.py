@@ -41,6 +41,7 @@ A config (TOML)::
     seeds_by_layout = { counter_circuit = [0, 1] }                  # and on these layouts (optional)
     args = ["--ego-steps", "1e7"]                                   # passed to every run (optional)
     args_by_layout = { forced_coordination = ["--no-pool-initial-weights"] }   # and on these layouts
+    tag = "alpha1"               # appended to the run names: mep_cramped_room_s0_alpha1 (optional)
 
     [evaluate]                   # optional: evaluate the final checkpoints when all are done
     partners = ["h_proxy"]
@@ -53,6 +54,7 @@ import argparse
 import dataclasses
 import fcntl
 import fnmatch
+import re
 import shutil
 import sys
 import tomllib
@@ -82,6 +84,7 @@ class MethodSpec:
     args_by_layout: dict[str, tuple[str, ...]] = field(default_factory=dict)  # passed on these layouts, after args
     seeds: tuple[int, ...] | None = None  # overrides the sweep's seeds for this method
     seeds_by_layout: dict[str, tuple[int, ...]] = field(default_factory=dict)  # and on these layouts
+    tag: str = ""  # appended to its run names, so two variants of one method (other args) are two runs
 
 
 @dataclass(frozen=True)
@@ -108,11 +111,13 @@ class Run:
     eps: float | None
     folder: Path
     argv: tuple[str, ...]  # the `python -m agents` arguments that start it (without --resume)
+    tag: str = ""
 
     @property
     def name(self) -> str:
         eps = "" if self.eps is None else f"_eps{self.eps:g}"
-        return f"{self.method}_{self.layout}{eps}_s{self.seed}"
+        tag = f"_{self.tag}" if self.tag else ""
+        return f"{self.method}_{self.layout}{eps}_s{self.seed}{tag}"
 
     def status(self) -> str:
         """'finished', 'stopped' (resumable) or 'new'."""
@@ -170,6 +175,9 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
             raise SweepConfigError(f"{origin}: methods[{k}] has no name")
         eps = spec.get("eps", [None])
         eps = eps if isinstance(eps, list) else [eps]
+        tag = spec.get("tag", "")
+        if not isinstance(tag, str) or not re.fullmatch(r"[A-Za-z0-9.-]*", tag):
+            raise SweepConfigError(f"{origin}: methods[{k}].tag must be letters, digits, '.' or '-', got {tag!r}")
         for key in ("eps_by_layout", "args_by_layout", "seeds_by_layout"):
             for layout in spec.get(key, {}):
                 if layout not in known:
@@ -181,7 +189,8 @@ def parse_sweep_config(data: dict[str, Any], *, origin: str = "<config>") -> Swe
                                                   for layout, args in spec.get("args_by_layout", {}).items()},
                                   seeds=check_seeds(spec["seeds"], f"methods[{k}].seeds") if "seeds" in spec else None,
                                   seeds_by_layout={layout: check_seeds(value, f"methods[{k}].seeds_by_layout.{layout}")
-                                                   for layout, value in spec.get("seeds_by_layout", {}).items()}))
+                                                   for layout, value in spec.get("seeds_by_layout", {}).items()},
+                                  tag=tag))
     if not methods:
         raise SweepConfigError(f"{origin}: methods must list at least one method")
     precision = str(data.get("precision", "float32"))
@@ -211,7 +220,7 @@ def expand(config: SweepConfig) -> list[Run]:
                     if eps is not None:
                         argv += ["--eps", f"{eps:g}"]
                     argv += [*method.extra_args, *method.args_by_layout.get(layout, ())]
-                    probe = Run(method.name, layout, seed, eps, Path(), ())
+                    probe = Run(method.name, layout, seed, eps, Path(), (), tag=method.tag)
                     folder = config.out / probe.name
                     run = dataclasses.replace(probe, folder=folder, argv=(*argv, "--out", str(folder)))
                     runs.setdefault(run.name, run)  # an eps override can make two runs the same

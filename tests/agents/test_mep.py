@@ -353,6 +353,28 @@ def test_a_run_from_another_runs_stage_one_trains_only_the_ego_and_refuses_other
     assert main(_tiny_args(tmp_path / "none", "--stage1-from", str(tmp_path / "other" / "pool"))) == 2
 
 
+def test_a_run_state_archive_serves_as_the_stage_one_and_a_bad_one_is_named(tmp_path, capsys):
+    import tarfile
+
+    source = tmp_path / "source"
+    assert main(_tiny_args(source)) == 0
+    archive = tmp_path / "source.tar.gz"
+    with tarfile.open(archive, "w:gz") as tar:  # as run_state/README.md packs them: no ego, no initial weights
+        tar.add(source, arcname="source", filter=lambda info: None if info.name.endswith(
+            ("final.safetensors", "checkpoint.safetensors", "_u00000.safetensors")) else info)
+    assert main(_tiny_args(tmp_path / "copy", "--stage1-from", str(archive))) == 0
+    a, b = load_file(str(source / "final.safetensors")), load_file(str(tmp_path / "copy" / "final.safetensors"))
+    for key in a:  # the same ego as the source run's, from its archive
+        torch.testing.assert_close(a[key], b[key])
+    broken = tmp_path / "broken.tar.gz"
+    broken.write_bytes(archive.read_bytes()[:200])
+    capsys.readouterr()
+    assert main(_tiny_args(tmp_path / "bad", "--stage1-from", str(broken))) == 2
+    assert f"{broken}: cannot unpack the run archive" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert main(_tiny_args(tmp_path / "bad", "--stage1-from", str(tmp_path / "missing.tar.gz"))) == 2
+    assert "no such run folder or run archive" in capsys.readouterr().err
+
+
 def test_an_ego_seed_and_shaping_horizon_vary_the_ego_on_another_runs_stage_one(tmp_path):
     source = tmp_path / "source"
     assert main(_tiny_args(source)) == 0

@@ -4,7 +4,15 @@ from pathlib import Path
 
 import pytest
 
-from agents.sweep import FINAL_FILE, RESUME_FILE, SweepConfigError, expand, parse_sweep_config, run_sweep
+from agents.sweep import (
+    FINAL_FILE,
+    RESUME_FILE,
+    SweepConfigError,
+    expand,
+    load_sweep_config,
+    parse_sweep_config,
+    run_sweep,
+)
 
 CONFIG = {
     "out": "OUT",
@@ -60,6 +68,26 @@ def test_a_method_may_have_more_seeds_on_some_layouts(tmp_path):
                                                 "mep_forced_coordination_s1"]
 
 
+def test_a_tag_makes_two_variants_of_one_method_two_runs(tmp_path):
+    config = _config(tmp_path, layouts=["coordination_ring"], seeds=[1],
+                     methods=[{"name": "mep", "tag": "ego2", "args": ["--ego-seed", "2"]},
+                              {"name": "mep", "tag": "ego3", "args": ["--ego-seed", "3"]},
+                              {"name": "mep", "args": ["--ego-seed", "4"]}])
+    runs = expand(config)
+    assert [r.name for r in runs] == ["mep_coordination_ring_s1_ego2", "mep_coordination_ring_s1_ego3",
+                                      "mep_coordination_ring_s1"]
+    assert [r.argv[r.argv.index("--ego-seed") + 1] for r in runs] == ["2", "3", "4"]
+    assert runs[0].folder == tmp_path / "sweep" / "mep_coordination_ring_s1_ego2"
+
+
+def test_every_committed_sweep_config_expands_into_uniquely_named_runs():
+    paths = sorted((Path(__file__).parents[2] / "agents" / "sweeps").glob("*.toml"))
+    assert len(paths) >= 2
+    for path in paths:
+        runs = expand(load_sweep_config(path))
+        assert runs and len({r.folder for r in runs}) == len(runs), path
+
+
 def test_finished_runs_are_skipped_and_stopped_ones_resumed(tmp_path):
     config = _config(tmp_path, methods=[{"name": "sp"}], layouts=["cramped_room"], seeds=[0, 1, 2])
     finished, stopped, new = expand(config)
@@ -103,6 +131,7 @@ def test_a_failed_run_is_reported_by_name(tmp_path):
         ({"methods": [{"name": "sp", "seeds_by_layout": {"cramped_room": []}}]},
          r"methods\[0\].seeds_by_layout.cramped_room must be a non-empty list"),
         ({"methods": [{"name": "sp", "seeds_by_layout": {"nowhere": [1]}}]}, "seeds_by_layout: unknown layout"),
+        ({"methods": [{"name": "sp", "tag": "a/b"}]}, r"methods\[0\].tag must be letters, digits"),
     ],
 )
 def test_a_bad_sweep_config_says_which_key_is_wrong(tmp_path, changes, message):
