@@ -26,7 +26,7 @@ import shutil
 import tarfile
 import tempfile
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, fields
 from functools import partial
 from pathlib import Path
@@ -243,9 +243,7 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
     other stage-2 settings without the hours of stage 1 again; every stage-1 setting must be the same.
     """
     out = Path(out)
-    with ExitStack() as stack:
-        source = (stack.enter_context(stage1_source(Path(stage1_from)))
-                  if stage1_from is not None and not resume else None)
+    with stage1_source(Path(stage1_from)) if stage1_from is not None and not resume else nullcontext() as source:
         if source is not None:
             check_stage1_source(source, config)
         refuse_a_new_length_for_an_unfinished_stage1(out, config, resume=resume)
