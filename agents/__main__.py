@@ -241,6 +241,9 @@ def _configure_adopt(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep-replaced", type=Path, default=None, metavar="DIR",
                         help="first copy the agents these replace (file, curves, manifest entry) to DIR, "
                              "e.g. agents/experiments/fc_constant_entropy")
+    parser.add_argument("--retire", nargs="+", default=(), metavar="NAME",
+                        help="agents the adopted ones supersede under other names (another eps): kept in "
+                             "--keep-replaced's DIR like the replaced ones, then removed from --into's folder")
 
 
 def _run_adopt(args: argparse.Namespace) -> int:
@@ -248,13 +251,15 @@ def _run_adopt(args: argparse.Namespace) -> int:
 
     try:
         dests = adopt_agents(args.source, args.names, directory=args.into or SHIPPED_DIR,
-                             keep_replaced=args.keep_replaced)
+                             keep_replaced=args.keep_replaced, retire=args.retire)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for dest in dests:
         kept = args.keep_replaced / dest.name if args.keep_replaced is not None else None
         print(f"adopted {dest}" + (f" (the agent it replaced is kept in {kept})" if kept and kept.is_file() else ""))
+    for name in args.retire:
+        print(f"retired {name} (kept in {args.keep_replaced / (name + '.safetensors')})")
     return 0
 
 

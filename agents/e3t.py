@@ -718,24 +718,30 @@ def ship_run(run: Path, *, name: str, directory: Path = SHIPPED_DIR, partial: Pa
     return dest
 
 
-def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]]) -> None:
-    """Add or replace entries of ``directory``'s manifest by name, under a lock and atomically."""
+def _record_in_manifest(directory: Path, new_entries: list[dict[str, Any]], *, remove: Sequence[str] = ()) -> None:
+    """Add or replace entries of ``directory``'s manifest by name (and drop those named in ``remove``),
+    under a lock and atomically."""
     manifest = directory / MANIFEST_NAME
     directory.mkdir(parents=True, exist_ok=True)  # stopped state may lie outside it
     with (directory / ".manifest.lock").open("w") as lock:  # two sweeps may ship at the same moment
         fcntl.flock(lock, fcntl.LOCK_EX)
         entries = manifest_entries(directory)
         entries.update((e["name"], e) for e in new_entries)
+        for name in remove:
+            entries.pop(name, None)
         with atomic_write(manifest) as tmp:
             tmp.write_text(json.dumps({"models": [entries[k] for k in sorted(entries)]}, indent=2) + "\n")
 
 
 def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPED_DIR,
-                 keep_replaced: Path | None = None) -> list[Path]:
+                 keep_replaced: Path | None = None, retire: Sequence[str] = ()) -> list[Path]:
     """Copy finished agents that an experiment sweep shipped to ``source`` (its checkpoints, curves
     and manifest entries) into ``directory``, replacing the agents of those names there; with
     ``keep_replaced``, the agents replaced are first copied there the same way (file, curves, entry),
-    so that the results they gave stay reproducible.
+    so that the results they gave stay reproducible. ``retire`` names agents of ``directory`` that the
+    adopted ones supersede under other names (another eps, say): they are kept the same way (so
+    ``keep_replaced`` is required), then removed from ``directory``, so that the study and Table 2
+    stop counting them.
 
     Why: an experiment's run folders stay on the machine that trained them, but what it shipped is
     committed, so adopting its agents into the study must work from the shipped folder alone. Every
@@ -757,6 +763,16 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
     keep = Path(keep_replaced) if keep_replaced is not None else None
     if keep is not None and keep.resolve() in (source.resolve(), directory.resolve()):
         raise ValueError(f"keep the replaced agents in a folder other than {source} and {directory}")
+    if retire:
+        current = manifest_entries(directory)
+        if keep is None:
+            raise ValueError("retiring agents needs --keep-replaced DIR, the folder that keeps them")
+        for name in retire:
+            if name in names:
+                raise ValueError(f"{name} is both adopted and retired")
+            if name not in current:
+                raise ValueError(f"{directory / MANIFEST_NAME} has no agent {name!r} to retire; "
+                                 f"it lists: {', '.join(sorted(current))}")
     adopted = []
     for name in names:
         if name not in entries:
@@ -770,7 +786,7 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         if file_sha256(file) != entry["sha256"]:
             raise ValueError(f"{file} does not match the sha256 {manifest} records for {name}")
         adopted.append(entry)
-    if keep is not None and (replaced := _agents_replaced(directory, names, keep)):
+    if keep is not None and (replaced := _agents_replaced(directory, [*names, *retire], keep)):
         for entry in replaced:
             _copy_agent(directory / entry["file"], directory / METRICS_DIR / f"{entry['name']}.csv",
                         directory=keep, name=entry["name"])
@@ -781,7 +797,10 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         dest = _copy_agent(source / entry["file"], source / METRICS_DIR / f"{name}.csv", directory=directory, name=name)
         entry.update(file=dest.name, adopted_from=os.path.relpath(source, directory))
         dests.append(dest)
-    _record_in_manifest(directory, adopted)
+    _record_in_manifest(directory, adopted, remove=retire)
+    for name in retire:  # kept in keep_replaced above; the manifest no longer lists them
+        (directory / f"{name}.safetensors").unlink(missing_ok=True)
+        (directory / METRICS_DIR / f"{name}.csv").unlink(missing_ok=True)
     return dests
 
 

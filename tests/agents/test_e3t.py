@@ -405,6 +405,43 @@ def test_adopting_with_keep_replaced_first_keeps_the_agents_it_replaces_and_neve
         adopt_agents(tmp_path / "exp2", ["e3t_tiny_s7"], directory=tmp_path / "ckpt", keep_replaced=tmp_path / "ckpt")
 
 
+def test_adopting_with_retire_keeps_the_superseded_agents_then_removes_them_and_refuses_bad_retires(tmp_path, capsys):
+    """A change of eps renames the agents: the new ones are adopted, the old names leave the study."""
+    from agents.__main__ import main
+    from agents.checkpoint import file_sha256
+    from agents.e3t import adopt_agents, manifest_entries, ship_run
+
+    train(_tiny_config(total_steps=80), out=tmp_path / "old", progress=False)
+    train(_tiny_config(total_steps=80, seed=8), out=tmp_path / "new", progress=False)
+    ckpt, keep = tmp_path / "ckpt", tmp_path / "keep"
+    for name in ("e3t_tiny_eps0_s0", "e3t_other_s0"):
+        ship_run(tmp_path / "old", name=name, directory=ckpt)
+    ship_run(tmp_path / "new", name="e3t_tiny_eps0.25_s0", directory=tmp_path / "exp")
+    old_sha = file_sha256(ckpt / "e3t_tiny_eps0_s0.safetensors")
+    old_entry = manifest_entries(ckpt)["e3t_tiny_eps0_s0"]
+    before = (ckpt / "manifest.json").read_text()
+
+    with pytest.raises(ValueError, match="needs --keep-replaced"):
+        adopt_agents(tmp_path / "exp", ["e3t_tiny_eps0.25_s0"], directory=ckpt, retire=["e3t_tiny_eps0_s0"])
+    with pytest.raises(ValueError, match="no agent 'e3t_nope_s0' to retire; it lists: e3t_other_s0, e3t_tiny_eps0_s0"):
+        adopt_agents(tmp_path / "exp", ["e3t_tiny_eps0.25_s0"], directory=ckpt, keep_replaced=keep,
+                     retire=["e3t_nope_s0"])
+    with pytest.raises(ValueError, match="both adopted and retired"):
+        adopt_agents(tmp_path / "exp", ["e3t_tiny_eps0.25_s0"], directory=ckpt, keep_replaced=keep,
+                     retire=["e3t_tiny_eps0.25_s0"])
+    assert (ckpt / "manifest.json").read_text() == before and not keep.exists()  # refused before any copy
+
+    assert main(["adopt", str(tmp_path / "exp"), "e3t_tiny_eps0.25_s0", "--into", str(ckpt),
+                 "--keep-replaced", str(keep), "--retire", "e3t_tiny_eps0_s0"]) == 0
+    assert f"retired e3t_tiny_eps0_s0 (kept in {keep / 'e3t_tiny_eps0_s0.safetensors'})" in capsys.readouterr().out
+    assert set(manifest_entries(ckpt)) == {"e3t_tiny_eps0.25_s0", "e3t_other_s0"}
+    assert not (ckpt / "e3t_tiny_eps0_s0.safetensors").exists()
+    assert not (ckpt / "metrics" / "e3t_tiny_eps0_s0.csv").exists()
+    assert manifest_entries(keep) == {"e3t_tiny_eps0_s0": old_entry}
+    assert file_sha256(keep / "e3t_tiny_eps0_s0.safetensors") == old_sha
+    assert (keep / "metrics" / "e3t_tiny_eps0_s0.csv").is_file()
+
+
 def test_a_stopped_retrain_ships_its_state_but_the_manifest_keeps_the_agent_in_use(tmp_path):
     import json
 
