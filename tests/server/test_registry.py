@@ -96,6 +96,6 @@ def test_the_shipped_protocols_run_with_the_shipped_checkpoints(protocol):
     for layout in ("cramped_room", "asymmetric_advantages", "coordination_ring", "counter_circuit"):
         assert table.get("e3t", layout) == f"e3t_{layout}_eps0.5_s0"
         assert table.get("mep", layout) == f"mep_{layout}_s0"
-    # eps 0 on forced_coordination, and the seed-0 agent of the three there
-    assert table.get("e3t", "forced_coordination") == "e3t_forced_coordination_eps0_s0"
+    # eps 0.25 on forced_coordination, and the seed-0 agent of the five there
+    assert table.get("e3t", "forced_coordination") == "e3t_forced_coordination_eps0.25_s0"
     assert table.get("mep", "forced_coordination") == "mep_forced_coordination_s0"
