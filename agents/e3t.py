@@ -763,8 +763,8 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
     keep = Path(keep_replaced) if keep_replaced is not None else None
     if keep is not None and keep.resolve() in (source.resolve(), directory.resolve()):
         raise ValueError(f"keep the replaced agents in a folder other than {source} and {directory}")
+    current = manifest_entries(directory) if retire else {}
     if retire:
-        current = manifest_entries(directory)
         if keep is None:
             raise ValueError("retiring agents needs --keep-replaced DIR, the folder that keeps them")
         for name in retire:
@@ -799,7 +799,7 @@ def adopt_agents(source: Path, names: Sequence[str], *, directory: Path = SHIPPE
         dests.append(dest)
     _record_in_manifest(directory, adopted, remove=retire)
     for name in retire:  # kept in keep_replaced above; the manifest no longer lists them
-        (directory / f"{name}.safetensors").unlink(missing_ok=True)
+        (directory / current[name]["file"]).unlink(missing_ok=True)
         (directory / METRICS_DIR / f"{name}.csv").unlink(missing_ok=True)
     return dests
 
