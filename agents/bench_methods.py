@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -48,6 +50,20 @@ class StageRate:
     def hours(self, budget: float, *, cpu: bool = False) -> float:
         steps = budget if self.budget is None else self.budget
         return self.policies * steps / (self.steps_per_cpu_s if cpu else self.steps_per_s) / 3600.0
+
+
+def machine_description() -> str:
+    """The CPU model and core count, e.g. 'AMD EPYC, 2 cores': rates are only comparable on one machine,
+    and the same cloud machine type has come with CPUs 3x apart in speed."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:  # not Linux
+        pass
+    return f"{model}, {os.cpu_count()} cores"
 
 
 def _timed(call: Callable[[], Any]) -> tuple[Any, float]:
@@ -176,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
                                                   "minibatches", "population", "budget", "ego_budget", "precision")}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
-            "settings": settings, "stages": [asdict(r) for r in rates], "hours": wall, "cpu_hours": cpu,
+            "settings": settings, "machine": machine_description(), "date": time.strftime("%Y-%m-%d"),
+            "stages": [asdict(r) for r in rates], "hours": wall, "cpu_hours": cpu,
             "e3t_over_mep": {"wall": wall["e3t"] / wall["mep"], "cpu": cpu["e3t"] / cpu["mep"]}
             if "e3t" in wall and "mep" in wall else None}, indent=2))
         print(f"wrote {args.json}")

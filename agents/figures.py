@@ -97,7 +97,8 @@ def training_cost_markdown(bench: dict) -> str:
     """Projected hours per method at equal step budgets, from ``bench methods --json``."""
     settings = bench["settings"]
     ego = f" ({settings['ego_budget']:.3g} for MEP's ego)" if settings.get("ego_budget") else ""
-    lines = [f"## Training cost on this machine (`python -m agents bench methods`, {settings['layout']}, "
+    machine = f"{bench['machine']}, {bench['date']}" if bench.get("machine") else "this machine"
+    lines = [f"## Training cost on {machine} (`python -m agents bench methods`, {settings['layout']}, "
              f"{settings['budget']:.3g} env steps per trained policy{ego}, {settings['threads']} torch thread(s), "
              f"{settings.get('precision', 'float32')} convolutions, "
              f"population {settings['population']})", "", "| method | wall hours | CPU hours |", "|---|---|---|"]

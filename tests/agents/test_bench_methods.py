@@ -1,6 +1,7 @@
-"""`python -m agents bench methods`: every stage is timed and the JSON records the settings it ran with."""
+"""`python -m agents bench methods`: every stage is timed and the JSON records the settings and machine it ran with."""
 
 import json
+import os
 
 import pytest
 
@@ -21,5 +22,6 @@ def test_bench_methods_times_each_stage_and_records_its_settings(tmp_path, capsy
     assert result["hours"]["mep"] == pytest.approx((2 * 1e6 / members + 3e6 / ego) / 3600)
     assert result["hours"]["sp"] == pytest.approx(1e6 / result["stages"][0]["steps_per_s"] / 3600)
     assert result["settings"]["ego_budget"] == 3e6
+    assert result["machine"].endswith(f"{os.cpu_count()} cores") and len(result["date"]) == 10
     printed = capsys.readouterr().out
     assert "bfloat16 convolutions" in printed and "3e+06 for MEP's ego" in printed

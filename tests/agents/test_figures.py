@@ -80,6 +80,14 @@ def test_training_cost_names_meps_own_ego_budget_only_when_the_bench_had_one():
     assert "5e+06 env steps per trained policy (1e+07 for MEP's ego)" in training_cost_markdown(bench)
 
 
+def test_training_cost_names_the_machine_the_bench_ran_on_when_it_recorded_one():
+    bench = {"settings": {"layout": "cramped_room", "budget": 5e6, "threads": 1, "population": 5},
+             "hours": {"mep": 2.1}, "cpu_hours": {"mep": 2.1}}
+    assert "## Training cost on this machine (" in training_cost_markdown(bench)
+    bench |= {"machine": "AMD EPYC, 2 cores", "date": "2026-12-24"}
+    assert "## Training cost on AMD EPYC, 2 cores, 2026-12-24 (" in training_cost_markdown(bench)
+
+
 def test_a_second_call_on_a_fresh_machine_replays_no_game_of_an_unchanged_agent(tmp_path, monkeypatch):
     import agents.evaluate as harness
 
