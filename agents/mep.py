@@ -55,7 +55,7 @@ POPULATION_FILE = "population.json"
 """Written when stage 1 is complete: its wall time and the snapshot files of the pool."""
 STAGE1_FILES = (POPULATION_FILE, "population_metrics.csv")
 STAGE2_SETTINGS = ("alpha", "return_window", "pool_initial_weights", "pool_min_return", "ego_steps", "ego_seed",
-                   "ego_shaping_horizon")
+                   "ego_shaping_horizon", "ego_shaping_hold")
 """What a run started from another run's stage 1 may set differently (with the machine settings)."""
 
 
@@ -127,8 +127,15 @@ class MEPConfig(BaselineConfig):
     ego_shaping_horizon: int = -1
     """Stage 2: steps over which the ego's shaped reward is annealed to 0 (-1 = ``shaping_horizon``).
 
-    The one failed shipped ego had not yet scored with its hardest partner when its shaping ended at
-    2.5e6 steps, and never did (docs/results/mep_ego_collapse.md)."""
+    coordination_ring seed 1's shipped ego had not yet scored with its hardest partner when its
+    shaping ended at 2.5e6 steps, and never did (docs/results/mep_ego_collapse.md)."""
+    ego_shaping_hold: float = -1.0
+    """Stage 2: the shaping weight at which the anneal pauses while any pool partner is scoreless, up
+    to the ego's halfway point (-1 = no pause).
+
+    A later end of shaping for every ego rescued a stalled coordination_ring ego but slowed a healthy
+    one by 4-5M steps (docs/results/mep_ego_collapse.md); this keys the end to the stall's sign. At 0.2
+    it did not rescue that ego (step 4 there), so no plan sets it."""
 
     @property
     def stage2_steps(self) -> int:
@@ -137,6 +144,10 @@ class MEPConfig(BaselineConfig):
     @property
     def stage2_seed(self) -> int:
         return self.seed if self.ego_seed < 0 else self.ego_seed
+
+    @property
+    def stage2_shaping_hold(self) -> float | None:
+        return None if self.ego_shaping_hold < 0 else self.ego_shaping_hold
 
     @property
     def stage2_shaping_horizon(self) -> int:
@@ -274,7 +285,8 @@ def train(config: MEPConfig, *, out: Path | str, resume: bool = False, progress:
                                 alpha=config.alpha, return_window=config.return_window, saved=saved,
                                 progress=progress, max_updates=max_updates, earlier_wall_s=earlier,
                                 partner_names=[p.stem for p in pool], seed=config.stage2_seed,
-                                shaping_horizon=config.stage2_shaping_horizon)
+                                shaping_horizon=config.stage2_shaping_horizon,
+                                shaping_hold=config.stage2_shaping_hold)
     histories["ego"] = result.history
     return RunResult(checkpoint=result.checkpoint, metrics=result.metrics, histories=histories, done=result.done)
 

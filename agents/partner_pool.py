@@ -13,8 +13,10 @@ Run state lives in ``resume.pt`` under ``stage = "ego"``; the run folder gets ``
 ``checkpoint.safetensors`` (latest ego) and, when complete, ``final.safetensors``.
 
 Halfway through its steps the ego warns about every partner its last ``return_window`` games with
-all returned 0: MEP's one failed shipped ego (coordination_ring seed 1) was the only one of eight
-with such a partner by then, and never scored with it afterwards (docs/results/mep_ego_collapse.md).
+all returned 0. Each of MEP's three stalled shipped egos (coordination_ring seeds 1 and 2,
+counter_circuit seed 2) had such partners then, and no other shipped ego did; two never scored with
+them afterwards and one did late (docs/results/mep_ego_collapse.md).
+MEP's ``--ego-shaping-hold`` keys the end of the ego's shaped reward to the same sign.
 """
 
 from __future__ import annotations
@@ -111,20 +113,37 @@ def scoreless_warning(scoreless: Sequence[int], *, names: Sequence[str], window:
         return None
     listed = ", ".join(names[i] for i in scoreless)
     return (f"warning: the ego is at {step:,} of {total:,} steps and its last {window} games with "
-            f"{len(scoreless)} of {len(names)} pool partners all returned 0 ({listed}); MEP's one failed "
-            f"shipped ego looked like this and never recovered (docs/results/mep_ego_collapse.md)")
+            f"{len(scoreless)} of {len(names)} pool partners all returned 0 ({listed}); MEP's stalled "
+            f"shipped egos looked like this, and two of three never recovered (docs/results/mep_ego_collapse.md)")
+
+
+def shaping_clock_after(clock: int, *, steps: int, horizon: int, hold: float | None, scoreless: bool,
+                        before_halfway: bool) -> int:
+    """Where the shaping anneal's clock stands after an update of ``steps`` (the weight is
+    ``linear_schedule(clock, 1 -> 0 over horizon)``).
+
+    With a ``hold``, the anneal pauses at that weight while any pool partner is scoreless, until the
+    ego's halfway point: an ego whose shaping ended before it scored with its hardest partners
+    stalled on 2 of 3 coordination_ring populations (docs/results/mep_ego_collapse.md). Without
+    one, the clock is the step count.
+    """
+    paused = (hold is not None and scoreless and before_halfway
+              and linear_schedule(clock + steps, start=1.0, end=0.0, horizon=horizon) < hold)
+    return clock if paused else clock + steps
 
 
 def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[PolicyNet], alpha: float,
                        total_steps: int | None = None, return_window: int = 20, saved: dict[str, Any] | None = None,
                        progress: bool = True, max_updates: int | None = None,
                        earlier_wall_s: float = 0.0, partner_names: Sequence[str] | None = None,
-                       seed: int | None = None, shaping_horizon: int | None = None) -> EgoResult:
+                       seed: int | None = None, shaping_horizon: int | None = None,
+                       shaping_hold: float | None = None) -> EgoResult:
     """Train (or continue, from ``saved``) the ego for ``total_steps`` (default ``config.total_steps``)
     against ``partners``; a finished ego given more steps trains on from its saved state.
 
     ``partner_names`` (default: "partner i") name the partners in the halfway warning. ``seed`` and
-    ``shaping_horizon`` (default: the config's) let MEP vary its ego without changing its stage 1.
+    ``shaping_horizon`` (default: the config's) let MEP vary its ego without changing its stage 1;
+    ``shaping_hold`` pauses the shaping anneal while a partner is scoreless (``shaping_clock_after``).
 
     ``earlier_wall_s`` (the training time of the stage that produced the pool) is added to the final
     checkpoint's ``wall_hours``, so that it reports the method's whole cost.
@@ -169,6 +188,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
     ep_sparse = np.zeros(n)
     ep_shaped = np.zeros(n)
     update, wall_before = 0, 0.0
+    shaping_clock = 0
     if saved is not None:
         net.load_state_dict(saved["net"])
         optimizer.load_state_dict(saved["optimizer"])
@@ -178,6 +198,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
         partner = saved["partner"].numpy().copy()
         ep_sparse, ep_shaped = saved["ep_sparse"].numpy().copy(), saved["ep_shaped"].numpy().copy()
         update, wall_before = int(saved["update"]), float(saved["wall"])
+        shaping_clock = int(saved.get("shaping_clock", update * config.batch_size))  # older saves: the steps
 
     buf = RolloutBuffer.allocate(num_steps=t_len, num_envs=n, obs_shape=encoder.shape)
     obs_np = np.empty((n, 2, *encoder.shape), dtype=np.float32)
@@ -194,7 +215,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
             "engine_state": [torch.from_numpy(a.copy()) for a in state.arrays()],
             "partner": torch.from_numpy(partner.copy()), "ep_sparse": torch.from_numpy(ep_sparse),
             "ep_shaped": torch.from_numpy(ep_shaped), "update": update, "done": update >= num_updates,
-            "wall": wall_before + time.perf_counter() - start,
+            "wall": wall_before + time.perf_counter() - start, "shaping_clock": shaping_clock,
         })
 
     metrics: dict[str, float] = {}
@@ -204,7 +225,7 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
            and not stop.requested):
         t_update = time.perf_counter()
         timing = dict.fromkeys(TIMING_PARTS, 0.0)
-        shaping = linear_schedule(update * config.batch_size, start=1.0, end=0.0, horizon=shaping_horizon)
+        shaping = linear_schedule(shaping_clock, start=1.0, end=0.0, horizon=shaping_horizon)
         finished_sparse: list[float] = []
         finished_shaped: list[float] = []
 
@@ -270,6 +291,9 @@ def train_against_pool(config: BaselineConfig, *, out: Path, partners: Sequence[
         means = tracker.means()
         probs = tracker.probs(alpha)
         scoreless = tracker.scoreless()
+        shaping_clock = shaping_clock_after(shaping_clock, steps=config.batch_size, horizon=shaping_horizon,
+                                            hold=shaping_hold, scoreless=bool(scoreless),
+                                            before_halfway=update < halfway)
         metrics = {
             "step": float(update * config.batch_size), "update": float(update), "wall_s": wall_before + now - start,
             "charts/steps_per_s": config.batch_size / elapsed,

@@ -95,6 +95,35 @@ def test_a_partner_is_scoreless_once_its_whole_window_of_games_returned_zero():
     assert returns.scoreless() == [2]
 
 
+def test_the_shaping_anneal_pauses_at_its_hold_only_while_a_partner_is_scoreless_before_halfway():
+    from agents.partner_pool import shaping_clock_after
+
+    step = dict(steps=100, horizon=1000)  # the weight falls by 0.1 an update
+    assert shaping_clock_after(500, hold=None, scoreless=True, before_halfway=True, **step) == 600
+    assert shaping_clock_after(500, hold=0.5, scoreless=True, before_halfway=True, **step) == 500  # 0.4 < 0.5
+    assert shaping_clock_after(400, hold=0.5, scoreless=True, before_halfway=True, **step) == 500  # 0.5 is not
+    assert shaping_clock_after(500, hold=0.5, scoreless=False, before_halfway=True, **step) == 600
+    assert shaping_clock_after(500, hold=0.5, scoreless=True, before_halfway=False, **step) == 600
+
+
+def test_a_held_ego_keeps_its_shaping_while_its_partners_are_scoreless_and_resumes_the_same(tmp_path):
+    # A 10-step game cannot finish a soup, so after the first update there is always a scoreless partner.
+    args = ("--horizon", "10", "--return-window", "1", "--steps", "320", "--ego-shaping-horizon", "320")
+    assert main(_tiny_args(tmp_path / "plain", *args)) == 0
+    assert main(_tiny_args(tmp_path / "held", *args, "--ego-shaping-hold", "0.8")) == 0
+    weights = {run: [r["charts/shaping_weight"] for r in read_metrics(tmp_path / run / "metrics.csv")]
+               for run in ("plain", "held")}
+    assert weights["plain"] == [1.0, 0.75, 0.5, 0.25]
+    assert weights["held"] == [1.0, 1.0, 0.75, 0.5]  # paused after update 1; free again from halfway (update 2)
+    config = MEPConfig(layout="tiny", layout_grid=TINY_GRID, horizon=10, num_envs=4, num_steps=20, total_steps=320,
+                       epochs=2, minibatches=2, threads=1, population=3, seed=5, return_window=1,
+                       ego_shaping_horizon=320, ego_shaping_hold=0.8)
+    split = tmp_path / "split"
+    train(config, out=split, progress=False, max_updates=5)  # stage 1's 4 updates, then the ego's first
+    assert train(config, out=split, resume=True, progress=False).done
+    assert [r["charts/shaping_weight"] for r in read_metrics(split / "metrics.csv")] == weights["held"]
+
+
 def test_the_halfway_warning_names_the_scoreless_partners_and_is_silent_without_one():
     from agents.partner_pool import scoreless_warning
 
