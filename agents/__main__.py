@@ -344,6 +344,8 @@ COMMANDS[("sweep",)] = Command(help="layouts x seeds x methods x eps as Ray task
                                configure=_lazy("agents.sweep:add_arguments"), run=_lazy("agents.sweep:run"))
 COMMANDS[("figures",)] = Command(help="every paper figure the platform can produce, from the shipped checkpoints",
                                  configure=_lazy("agents.figures:add_arguments"), run=_lazy("agents.figures:run"))
+COMMANDS[("decoding",)] = Command(help="the same agents sampling and taking their most likely action, side by side",
+                                  configure=_lazy("agents.decoding:add_arguments"), run=_lazy("agents.decoding:run"))
 COMMANDS[("bench", "methods")] = Command(help="throughput and projected wall time of SP, E3T, MEP, FCP, PBT; E3T/MEP",
                                          configure=_lazy("agents.bench_methods:add_arguments"),
                                          run=_lazy("agents.bench_methods:run"))

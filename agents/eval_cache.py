@@ -79,10 +79,12 @@ def _file_digest(path: str, size: int, mtime_ns: int) -> str:
 
 
 def contestant_identity(path: str | None, policy: object) -> str | None:
-    """What makes a contestant play as it does: its file's hash, a scripted kind, or None (uncacheable)."""
+    """What makes a contestant play as it does: its file's hash (and ":greedy" where it takes its most likely
+    action instead of sampling), a scripted kind, or None (uncacheable)."""
     if path is not None:
         stat = os.stat(path)
-        return "file:" + _file_digest(str(Path(path).resolve()), stat.st_size, stat.st_mtime_ns)
+        identity = "file:" + _file_digest(str(Path(path).resolve()), stat.st_size, stat.st_mtime_ns)
+        return identity + ":greedy" if getattr(policy, "deterministic", False) else identity
     if isinstance(policy, ScriptedPolicy):
         return "scripted:" + policy.kind
     return None
