@@ -135,6 +135,23 @@ def bench_methods(*, layout: str = "cramped_room", updates: int = 2, threads: in
     return rates
 
 
+# The paper's step budgets: E3T's public code on cramped_room, and MEP's per population member. Its ego's
+# budget is not given; it is taken to be the members' (REFERENCE.md).
+PAPER_STEPS = {"e3t": 4.8e6, "mep": 1.1e7}
+
+
+def e3t_over_mep_at_paper_steps(rates: Sequence[StageRate], *, cpu: bool = False) -> float | None:
+    """E3T's time over MEP's at the paper's step budgets (``PAPER_STEPS``), from this run's measured rates:
+    what the paper's 10.6% compares with, where Table 2's own ratio is at equal budgets per policy."""
+    def hours(method: str) -> float:
+        return sum(r.policies * PAPER_STEPS[method] / (r.steps_per_cpu_s if cpu else r.steps_per_s)
+                   for r in rates if r.method == method)
+
+    if not any(r.method == "e3t" for r in rates) or not any(r.method == "mep" for r in rates):
+        return None
+    return hours("e3t") / hours("mep")
+
+
 def method_hours(rates: Sequence[StageRate], budget: float, *, cpu: bool = False) -> dict[str, float]:
     hours: dict[str, float] = {}
     for r in rates:
@@ -161,6 +178,9 @@ def print_table(rates: Sequence[StageRate], *, layout: str, budget: float, threa
     if "e3t" in wall and "mep" in wall:
         print(f"\nE3T / MEP time ratio: {wall['e3t'] / wall['mep']:.1%} by wall time, {cpu['e3t'] / cpu['mep']:.1%} "
               f"by CPU time (paper: 10.6%)")
+        at_paper = e3t_over_mep_at_paper_steps(rates)
+        print(f"At the paper's step budgets (E3T {PAPER_STEPS['e3t']:.1e}, MEP {PAPER_STEPS['mep']:.1e} per member "
+              f"and for the ego): {at_paper:.1%} by wall time")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -195,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
             "settings": settings, "machine": machine_description(), "date": time.strftime("%Y-%m-%d"),
             "stages": [asdict(r) for r in rates], "hours": wall, "cpu_hours": cpu,
             "e3t_over_mep": {"wall": wall["e3t"] / wall["mep"], "cpu": cpu["e3t"] / cpu["mep"]}
-            if "e3t" in wall and "mep" in wall else None}, indent=2))
+            if "e3t" in wall and "mep" in wall else None,
+            "e3t_over_mep_at_paper_steps": e3t_over_mep_at_paper_steps(rates)}, indent=2))
         print(f"wrote {args.json}")
     return 0

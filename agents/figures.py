@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agents.bench_methods import PAPER_STEPS, StageRate, e3t_over_mep_at_paper_steps
 from agents.e3t import MANIFEST_NAME, METRICS_DIR, SHIPPED_DIR, plot_runs
 from agents.eval_cache import EvalCache, default_cache
 from agents.evaluate import available_cpus
@@ -107,6 +108,12 @@ def training_cost_markdown(bench: dict) -> str:
     if ratio:
         lines += ["", f"E3T / MEP: {ratio['wall']:.1%} of the wall time, {ratio['cpu']:.1%} of the CPU time "
                       "(paper: 10.6%, with MEP at 1.1e7 steps per member)."]
+    stages = [StageRate(**stage) for stage in bench.get("stages", [])]
+    at_paper = e3t_over_mep_at_paper_steps(stages)
+    if at_paper is not None:
+        lines += ["", f"At the paper's step budgets, from the same rates (E3T {PAPER_STEPS['e3t']:.1e} steps, MEP "
+                      f"{PAPER_STEPS['mep']:.1e} per member and, as assumed, for the ego): {at_paper:.1%} of the "
+                      "wall time."]
     return "\n".join(lines) + "\n"
 
 

@@ -25,3 +25,16 @@ def test_bench_methods_times_each_stage_and_records_its_settings(tmp_path, capsy
     assert result["machine"].endswith(f"{os.cpu_count()} cores") and len(result["date"]) == 10
     printed = capsys.readouterr().out
     assert "bfloat16 convolutions" in printed and "3e+06 for MEP's ego" in printed
+
+
+def test_the_ratio_at_the_papers_step_budgets_uses_the_measured_rates_and_the_papers_steps():
+    from agents.bench_methods import StageRate, e3t_over_mep_at_paper_steps
+
+    hour = 3600.0
+    rates = [StageRate("e3t", "mixture partner + predictor", 4.8e6 / hour, 4.8e6 / hour / 2, 1),  # 1 h (2 CPU h)
+             StageRate("mep", "1: population + entropy bonus", 5 * 1.1e7 / (8 * hour), 1.0, 5),  # 8 h
+             StageRate("mep", "2: ego vs prioritised pool", 1.1e7 / (2 * hour), 1.0, 1, budget=1e7)]  # 2 h
+    # The ego's own projection budget (1e7) is not the paper's: the ratio uses 1.1e7 for it.
+    assert e3t_over_mep_at_paper_steps(rates) == pytest.approx(0.1)
+    assert e3t_over_mep_at_paper_steps(rates, cpu=True) == pytest.approx(2 * hour / (6 * 1.1e7))  # 2 CPU h against 6.6e7 s
+    assert e3t_over_mep_at_paper_steps(rates[1:]) is None

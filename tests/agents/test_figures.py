@@ -112,3 +112,16 @@ def test_a_corrupt_packed_cache_is_replayed_with_a_warning_not_a_failure(tmp_pat
     assert main(["figures", "--checkpoints", str(tmp_path / "none"), "--out", str(out), "--skip-matrix"]) == 0
     printed = capsys.readouterr().out
     assert "warning:" in printed and "eval_cache: the packed evaluation cache cannot be read" in printed
+
+
+def test_training_cost_gives_the_ratio_at_the_papers_step_budgets_from_the_recorded_rates():
+    bench = {"settings": {"layout": "cramped_room", "budget": 5e6, "threads": 1, "population": 5},
+             "hours": {"e3t": 1.0, "mep": 5.0}, "cpu_hours": {"e3t": 1.0, "mep": 5.0},
+             "stages": [{"method": "e3t", "stage": "e3t", "steps_per_s": 4.8e6 / 3600, "steps_per_cpu_s": 1.0,
+                         "policies": 1, "budget": None},
+                        {"method": "mep", "stage": "1", "steps_per_s": 6 * 1.1e7 / (10 * 3600),
+                         "steps_per_cpu_s": 1.0, "policies": 6, "budget": None}]}
+    assert "(E3T 4.8e+06 steps, MEP 1.1e+07 per member and, as assumed, for the ego): 10.0% of the wall time" \
+        in training_cost_markdown(bench)
+    del bench["stages"]
+    assert "paper's step budgets" not in training_cost_markdown(bench)
