@@ -36,5 +36,6 @@ def test_the_ratio_at_the_papers_step_budgets_uses_the_measured_rates_and_the_pa
              StageRate("mep", "2: ego vs prioritised pool", 1.1e7 / (2 * hour), 1.0, 1, budget=1e7)]  # 2 h
     # The ego's own projection budget (1e7) is not the paper's: the ratio uses 1.1e7 for it.
     assert e3t_over_mep_at_paper_steps(rates) == pytest.approx(0.1)
-    assert e3t_over_mep_at_paper_steps(rates, cpu=True) == pytest.approx(2 * hour / (6 * 1.1e7))  # 2 CPU h against 6.6e7 s
+    # By CPU time: E3T's 2 CPU hours against MEP's 6 x 1.1e7 steps at 1 step per CPU second.
+    assert e3t_over_mep_at_paper_steps(rates, cpu=True) == pytest.approx(2 * hour / (6 * 1.1e7))
     assert e3t_over_mep_at_paper_steps(rates[1:]) is None
