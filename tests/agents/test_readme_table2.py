@@ -28,7 +28,7 @@ def _figure_cells() -> dict[str, dict[str, str]]:
     lines = [line for line in table.splitlines() if line.startswith("| ")]
     header = [c.strip() for c in lines[0].split("|")[1:-1]]
     return {cells[0]: dict(zip(header, cells, strict=True)) for cells in
-            ([c.strip() for c in line.split("|")[1:-1]] for line in lines[1:]) if cells[0] in METHODS}
+            ([c.strip() for c in line.split("|")[1:-1]] for line in lines[1:])}
 
 
 def test_the_readme_cells_are_the_committed_table2() -> None:
@@ -49,3 +49,12 @@ def test_the_seed_scores_after_each_cell_are_the_committed_games() -> None:
             listed = re.search(r"\(([\d., ]+)\)", cell).group(1)
             want = ", ".join(f"{score:.1f}" for score in per_agent[method][layout].to_numpy())
             assert listed == want, (layout, method)
+
+
+def test_the_fcp_and_pbt_scores_in_the_readme_are_the_committed_table2() -> None:
+    """FCP and PBT have one layout each, so the README gives their cells in a sentence, not the table."""
+    text = (ROOT / "README.md").read_text()
+    found = re.search(r"FCP (\d+\.\d) and PBT (\d+\.\d) with H_proxy", text)
+    assert found, "README has no 'FCP x and PBT y with H_proxy' sentence"
+    figures = _figure_cells()
+    assert (found.group(1), found.group(2)) == (figures["fcp"]["cramped_room"], figures["pbt"]["cramped_room"])
