@@ -51,10 +51,23 @@ def test_the_seed_scores_after_each_cell_are_the_committed_games() -> None:
             assert listed == want, (layout, method)
 
 
-def test_the_fcp_and_pbt_scores_in_the_readme_are_the_committed_table2() -> None:
-    """FCP and PBT have one layout each, so the README gives their cells in a sentence, not the table."""
-    text = (ROOT / "README.md").read_text()
-    found = re.search(r"FCP (\d+\.\d) and PBT (\d+\.\d) with H_proxy", text)
-    assert found, "README has no 'FCP x and PBT y with H_proxy' sentence"
+def _readme_fcp_pbt_rows() -> dict[str, list[str]]:
+    """layout -> the README's FCP, PBT, E3T, self-play and MEP cells of the small FCP/PBT table."""
+    rows = {}
+    for line in (ROOT / "README.md").read_text().splitlines():
+        cells = [c.strip() for c in line.split("|")[1:-1]]
+        if len(cells) == 6 and cells[0] in LAYOUTS:
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def test_the_fcp_and_pbt_table_in_the_readme_is_the_committed_table2() -> None:
+    """FCP and PBT have seed 0 only, on the layouts they have finished, so the README gives them a small
+    table of means beside the other methods' (mean only), one row per layout where either has a cell."""
     figures = _figure_cells()
-    assert (found.group(1), found.group(2)) == (figures["fcp"]["cramped_room"], figures["pbt"]["cramped_room"])
+    rows = _readme_fcp_pbt_rows()
+    finished = {layout for layout in LAYOUTS if (figures["fcp"][layout], figures["pbt"][layout]) != ("–", "–")}
+    assert set(rows) == finished, f"README's FCP/PBT table has rows {sorted(rows)}, Table 2 {sorted(finished)}"
+    for layout, cells in rows.items():
+        for method, cell in zip(["fcp", "pbt", "e3t", "sp", "mep"], cells, strict=True):
+            assert cell == figures[method][layout].split(" ± ")[0], (layout, method, cell, figures[method][layout])
