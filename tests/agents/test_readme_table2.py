@@ -10,13 +10,19 @@ LAYOUTS = ["cramped_room", "asymmetric_advantages", "coordination_ring", "forced
 METHODS = ["e3t", "sp", "mep"]  # the README's column order
 
 
-def _readme_rows() -> dict[str, list[str]]:
-    """layout (or "average") -> the README's E3T, self-play and MEP cells."""
+def _readme_table(columns: int) -> dict[str, list[str]]:
+    """layout (or "average") -> the cells after it, from the README's table rows of that many columns."""
     rows = {}
     for line in (ROOT / "README.md").read_text().splitlines():
         cells = [c.strip() for c in line.split("|")[1:-1]]
-        if len(cells) == 4 and cells[0] in LAYOUTS + ["average"]:
+        if len(cells) == columns and cells[0] in LAYOUTS + ["average"]:
             rows[cells[0]] = cells[1:]
+    return rows
+
+
+def _readme_rows() -> dict[str, list[str]]:
+    """layout (or "average") -> the README's E3T, self-play and MEP cells."""
+    rows = _readme_table(4)
     assert set(rows) == set(LAYOUTS + ["average"]), f"README's Table 2 has rows {sorted(rows)}"
     return rows
 
@@ -51,21 +57,11 @@ def test_the_seed_scores_after_each_cell_are_the_committed_games() -> None:
             assert listed == want, (layout, method)
 
 
-def _readme_fcp_pbt_rows() -> dict[str, list[str]]:
-    """layout -> the README's FCP, PBT, E3T, self-play and MEP cells of the small FCP/PBT table."""
-    rows = {}
-    for line in (ROOT / "README.md").read_text().splitlines():
-        cells = [c.strip() for c in line.split("|")[1:-1]]
-        if len(cells) == 6 and cells[0] in LAYOUTS:
-            rows[cells[0]] = cells[1:]
-    return rows
-
-
 def test_the_fcp_and_pbt_table_in_the_readme_is_the_committed_table2() -> None:
     """FCP and PBT have seed 0 only, on the layouts they have finished, so the README gives them a small
     table of means beside the other methods' (mean only), one row per layout where either has a cell."""
     figures = _figure_cells()
-    rows = _readme_fcp_pbt_rows()
+    rows = _readme_table(6)  # layout, FCP, PBT, E3T, self-play, MEP
     finished = {layout for layout in LAYOUTS if (figures["fcp"][layout], figures["pbt"][layout]) != ("–", "–")}
     assert set(rows) == finished, f"README's FCP/PBT table has rows {sorted(rows)}, Table 2 {sorted(finished)}"
     for layout, cells in rows.items():
