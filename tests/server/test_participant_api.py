@@ -223,8 +223,9 @@ def test_one_participant_cannot_read_or_act_on_another_participants_session(serv
     assert b.state() == before_b and b.post("rounds/0/start").status_code == 409
     assert a.state()["game"]["game_id"] == ticket["game_id"]
     assert "game" not in b.state()
-    # A participant's token is not another's: a near miss of B's token is unknown.
-    assert httpx.get(f"{b.api[:-1]}x/state").status_code in (404,)
+    # A participant's token is not another's: a near miss of B's token (its last character changed) is unknown.
+    near_miss = b.api[:-1] + ("y" if b.api.endswith("x") else "x")
+    assert httpx.get(f"{near_miss}/state").status_code == 404
     assert a.post("withdraw").json()["stage"] == "withdrawn"
     assert a.post("consent", {"agree": True}).status_code == 409
     assert b.state()["stage"] == before_b["stage"]
